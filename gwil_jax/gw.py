@@ -1,0 +1,310 @@
+"""Batched Gromov-Wasserstein between trajectories, and the GWIL pseudo-rewards.
+
+Everything here is a pure function of arrays: `jax.jit` and `jax.vmap` over a batch of
+episodes work directly. Iteration counts are fixed (`lax.scan`); converged problems are frozen
+under a mask rather than exiting a `while_loop`, so a vmapped batch costs the same as one.
+
+Notation (square loss, symmetric cost matrices):
+  C_e (n × n)  expert distance matrix,   p (n,) expert marginal,
+  C_a (m × m)  agent distance matrix,    q (m,) agent marginal,
+  T   (n × m)  coupling with T 1 = p, Tᵀ 1 = q.
+  GW²(T) = Σ_{i,i',j,j'} (C_e[i,i'] - C_a[j,j'])² T[i,j] T[i',j']
+         = <const, T> - 2 <C_e T C_a, T>,   const = (C_e²) p 1ᵀ + 1 ((C_a²) q)ᵀ
+(Peyré, Cuturi & Solomon 2016, Prop. 1), so a gradient costs two matrix products.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import chex
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+_METHODS = ("cg", "entropic")
+
+
+class GWOutput(NamedTuple):
+    """Result of `solve`.
+
+    Attributes:
+      coupling: (n, m) transport plan; rows sum to `a`, columns to `b`.
+      cost: () GW² objective of `coupling` under the square loss.
+      n_iters: () int32, outer iterations run before the stopping rule froze the problem.
+      rel_change: () relative change of the cost at the last outer iteration run.
+      gap: () Frank-Wolfe gap <∇GW²/2, T - P> at the last iteration run (for `cg`; an
+        upper bound on the suboptimality of a convex problem, a stationarity measure here).
+      marginal_error: () max |T 1 - a| + max |Tᵀ 1 - b| of the returned coupling.
+      converged: () bool, the stopping rule fired before the iteration budget ran out.
+    """
+
+    coupling: jax.Array
+    cost: jax.Array
+    n_iters: jax.Array
+    rel_change: jax.Array
+    gap: jax.Array
+    marginal_error: jax.Array
+    converged: jax.Array
+
+
+def pairwise_distances(x: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:
+    """Euclidean distances between the rows of `x`, divided by their max over valid pairs.
+
+    Args:
+      x: (T, d) features (e.g. state-action vectors of one episode).
+      mask: optional (T,) bool, True on valid steps of a padded episode.
+    Returns:
+      (T, T) symmetric, zero diagonal, max 1 over valid pairs (all zeros if every valid point
+      coincides); zero on rows and columns of padded steps.
+    """
+    chex.assert_rank(x, 2)
+    x = x.astype(jnp.float32)
+    if mask is None:
+        mask = jnp.ones(x.shape[0], bool)
+    chex.assert_shape(mask, (x.shape[0],))
+    w = mask.astype(x.dtype)
+    # Centre on the valid mean: the Gram form |x|² + |y|² - 2xy loses digits far from 0.
+    centre = (w @ x) / jnp.maximum(w.sum(), 1.0)
+    x = jnp.where(mask[:, None], x - centre, 0.0)
+    sq = jnp.sum(x * x, axis=1)
+    gram = jnp.matmul(x, x.T, precision=lax.Precision.HIGHEST)
+    d2 = jnp.maximum(sq[:, None] + sq[None, :] - 2.0 * gram, 0.0)
+    valid = mask[:, None] & mask[None, :] & ~jnp.eye(x.shape[0], dtype=bool)
+    d = jnp.where(valid, jnp.sqrt(jnp.where(valid, d2, 1.0)), 0.0)
+    dmax = jnp.max(d)
+    return d / jnp.where(dmax > 0, dmax, 1.0)
+
+
+def _uniform(mask: jax.Array) -> jax.Array:
+    w = mask.astype(jnp.float32)
+    return w / jnp.maximum(w.sum(), 1.0)
+
+
+def _marginals(C_e, C_a, a, b):
+    n, m = C_e.shape[0], C_a.shape[0]
+    chex.assert_shape(C_e, (n, n))
+    chex.assert_shape(C_a, (m, m))
+    a = _uniform(jnp.ones(n, bool)) if a is None else jnp.asarray(a, jnp.float32)
+    b = _uniform(jnp.ones(m, bool)) if b is None else jnp.asarray(b, jnp.float32)
+    chex.assert_shape(a, (n,))
+    chex.assert_shape(b, (m,))
+    return C_e.astype(jnp.float32), C_a.astype(jnp.float32), a, b
+
+
+def _const_term(C_e, C_a, a, b):
+    """(n, m) term of the square-loss tensor product that depends on the marginals only."""
+    return ((C_e * C_e) @ a)[:, None] + ((C_a * C_a) @ b)[None, :]
+
+
+def _sandwich(C_e, T, C_a, precision):
+    return jnp.matmul(jnp.matmul(C_e, T, precision=precision), C_a, precision=precision)
+
+
+def gw_cost(C_e: jax.Array, C_a: jax.Array, coupling: jax.Array) -> jax.Array:
+    """GW² of `coupling` (n × m) under the square loss, in full float32 precision."""
+    a, b = coupling.sum(1), coupling.sum(0)
+    prod = _sandwich(C_e, coupling, C_a, lax.Precision.HIGHEST)
+    return jnp.sum((_const_term(C_e, C_a, a, b) - 2.0 * prod) * coupling)
+
+
+def _round_to_marginals(P, a, b):
+    """Project a positive plan onto {P 1 = a, Pᵀ 1 = b} (Altschuler et al. 2017, Alg. 2).
+
+    The Frank-Wolfe direction P - T then has zero marginals, so T stays feasible to float
+    precision however few Sinkhorn iterations produced P.
+    """
+    r = P.sum(1)
+    P = P * jnp.minimum(a / jnp.where(r > 0, r, 1.0), 1.0)[:, None]
+    c = P.sum(0)
+    P = P * jnp.minimum(b / jnp.where(c > 0, c, 1.0), 1.0)[None, :]
+    # Clamped at 0 so that rounding noise cannot make err_a_i / Σ err_a exceed 1.
+    err_a = jnp.maximum(a - P.sum(1), 0.0)
+    err_b = jnp.maximum(b - P.sum(0), 0.0)
+    return P + jnp.outer(err_a, err_b) / jnp.maximum(jnp.sum(err_a), 1e-30)
+
+
+def _sinkhorn(G, log_a, log_b, f, g, eps, n_iters):
+    """Log-domain Sinkhorn for min <G, P> - eps H(P), warm-started from duals (f, g).
+
+    Returns the duals and the plan P_ij = exp((f_i + g_j - G_ij) / eps). Steps of zero mass
+    (padding) have log marginal -inf and keep dual -inf, so they drop out of every
+    log-sum-exp and get zero rows/columns; -inf never meets +inf, so no NaN appears.
+    """
+
+    def body(_, fg):
+        f, g = fg
+        f = eps * (log_a - jax.nn.logsumexp((g[None, :] - G) / eps, axis=1))
+        g = eps * (log_b - jax.nn.logsumexp((f[:, None] - G) / eps, axis=0))
+        return f, g
+
+    f, g = lax.fori_loop(0, n_iters, body, (f, g))
+    P = jnp.exp((f[:, None] + g[None, :] - G) / eps)
+    return f, g, P
+
+
+class _Carry(NamedTuple):
+    T: jax.Array  # (n, m) current coupling
+    CTC: jax.Array  # (n, m) C_e T C_a
+    f: jax.Array  # (n,) Sinkhorn duals, warm start
+    g: jax.Array  # (m,)
+    cost: jax.Array  # () current objective
+    rel_change: jax.Array
+    gap: jax.Array
+    n_iters: jax.Array
+    done: jax.Array  # () bool, frozen
+
+
+def solve(
+    C_expert: jax.Array,
+    C_agent: jax.Array,
+    *,
+    a: Optional[jax.Array] = None,
+    b: Optional[jax.Array] = None,
+    method: str = "cg",
+    max_iters: Optional[int] = None,
+    sinkhorn_iters: Optional[int] = None,
+    epsilon: float | jax.Array | None = None,
+    epsilon_init: float | jax.Array | None = None,
+    tol: float | jax.Array = 1e-6,
+    precision: lax.Precision | str = lax.Precision.DEFAULT,
+) -> GWOutput:
+    """Gromov-Wasserstein coupling between two metric-measure spaces (square loss).
+
+    Args:
+      C_expert: (n, n) symmetric distances of the expert's steps (e.g. `pairwise_distances`).
+      C_agent: (m, m) symmetric distances of the agent's steps.
+      a, b: (n,), (m,) marginals, non-negative, each summing to 1; zero mass marks padding.
+        Default uniform over all steps.
+      method: "cg" — conditional gradient (Frank-Wolfe) towards the unregularised GW. Its
+        linear step is an entropic OT with a small epsilon, solved on the device by
+        warm-started log-domain Sinkhorn and rounded onto the marginals. The first 3/4 of
+        the budget anneal epsilon geometrically from `epsilon_init` to `epsilon` with full
+        steps (this finds a good basin of the non-convex problem); the rest are
+        Frank-Wolfe steps with the exact line search of the square loss.
+        "entropic" — entropic GW by mirror descent (Peyré et al. 2016), as POT's
+        `entropic_gromov_wasserstein`: each iteration replaces T by the Sinkhorn
+        projection of the gradient at fixed `epsilon`.
+      max_iters: outer iterations; default 40 ("cg") / 100 ("entropic").
+      sinkhorn_iters: Sinkhorn iterations per outer iteration; default 50 / 30.
+      epsilon: entropic regularisation, in units of the GW gradient (as POT; distances
+        scaled to max 1 by `pairwise_distances`); default 1e-4 for "cg", 5e-3 for
+        "entropic" (the paper's code).
+      epsilon_init: "cg" only: the first step's epsilon; default 5e-3.
+      tol: a problem is frozen once the relative change of its cost falls below `tol`.
+      precision: matmul precision of the per-iteration products (DEFAULT lets GPUs use
+        tensor cores); the returned cost is always recomputed at full float32 precision.
+    Returns:
+      GWOutput; all fields are arrays, so the result can be vmapped.
+    """
+    if method not in _METHODS:
+        raise ValueError(f"unknown GW method {method!r}; expected one of {_METHODS}")
+    cg = method == "cg"
+    max_iters = (40 if cg else 100) if max_iters is None else int(max_iters)
+    sinkhorn_iters = (50 if cg else 30) if sinkhorn_iters is None else int(sinkhorn_iters)
+    if max_iters < 1 or sinkhorn_iters < 1:
+        raise ValueError("max_iters and sinkhorn_iters must be at least 1")
+    eps_final = jnp.asarray((1e-4 if cg else 5e-3) if epsilon is None else epsilon, jnp.float32)
+    eps_init = eps_final if not cg else jnp.asarray(5e-3 if epsilon_init is None else epsilon_init, jnp.float32)
+
+    C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
+    n, m = C_e.shape[0], C_a.shape[0]
+    const = _const_term(C_e, C_a, a, b)
+    log_a = jnp.where(a > 0, jnp.log(jnp.where(a > 0, a, 1.0)), -jnp.inf)
+    log_b = jnp.where(b > 0, jnp.log(jnp.where(b > 0, b, 1.0)), -jnp.inf)
+    valid = (a > 0)[:, None] & (b > 0)[None, :]
+
+    T0 = jnp.outer(a, b)
+    CTC0 = _sandwich(C_e, T0, C_a, precision)
+    init = _Carry(
+        T=T0,
+        CTC=CTC0,
+        f=jnp.where(a > 0, 0.0, -jnp.inf),
+        g=jnp.where(b > 0, 0.0, -jnp.inf),
+        cost=jnp.sum((const - 2.0 * CTC0) * T0),
+        rel_change=jnp.asarray(jnp.inf, jnp.float32),
+        gap=jnp.asarray(jnp.inf, jnp.float32),
+        n_iters=jnp.asarray(0, jnp.int32),
+        done=jnp.asarray(False),
+    )
+    # Geometric schedule; the last quarter of the budget runs at the final epsilon.
+    ramp = (3 * max_iters) // 4 if cg else 0
+    decay = (eps_final / eps_init) ** (1.0 / max(ramp, 1))
+
+    def step(c: _Carry, it):
+        eps = jnp.maximum(eps_init * decay**it, eps_final)
+        # ∇GW²(T); epsilon is in its units, as POT's entropic_gromov_wasserstein.
+        grad = jnp.where(valid, 2.0 * (const - 2.0 * c.CTC), 0.0)
+        f, g, P = _sinkhorn(grad, log_a, log_b, c.f, c.g, eps, sinkhorn_iters)
+        P = _round_to_marginals(jnp.where(valid, P, 0.0), a, b)
+        CPC = _sandwich(C_e, P, C_a, precision)
+        dT, dCTC = P - c.T, CPC - c.CTC
+        if cg:
+            # cost(T + α dT) = cost + α lin + α² quad, exact for the square loss.
+            quad = -2.0 * jnp.sum(dCTC * dT)
+            lin = jnp.sum(const * dT) - 4.0 * jnp.sum(c.CTC * dT)
+            alpha = jnp.where(
+                quad > 0,
+                jnp.clip(-lin / (2.0 * jnp.where(quad > 0, quad, 1.0)), 0.0, 1.0),
+                jnp.where(quad + lin < 0, 1.0, 0.0),
+            )
+            # The annealing phase takes full mirror-descent steps (α = 1).
+            alpha = jnp.where(it >= ramp, alpha, 1.0)
+            new_cost = c.cost + alpha * lin + alpha**2 * quad
+        else:
+            alpha = jnp.asarray(1.0, jnp.float32)
+            new_cost = jnp.sum((const - 2.0 * CPC) * P)
+        T = c.T + alpha * dT
+        CTC = c.CTC + alpha * dCTC
+        rel = jnp.abs(new_cost - c.cost) / jnp.maximum(jnp.abs(c.cost), 1e-12)
+        gap = 0.5 * jnp.sum(grad * (c.T - P))
+        new = _Carry(T, CTC, f, g, new_cost, rel, gap, c.n_iters + 1, (rel < tol) & (it >= ramp))
+        # Converged problems keep their state; their slot in a vmapped batch idles.
+        frozen = jax.tree.map(lambda old, upd: jnp.where(c.done, old, upd), c, new)
+        return frozen, None
+
+    final, _ = lax.scan(step, init, jnp.arange(max_iters, dtype=jnp.float32))
+    T = _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b)
+    marg_err = jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+    return GWOutput(
+        coupling=T,
+        cost=gw_cost(C_e, C_a, T),
+        n_iters=final.n_iters,
+        rel_change=final.rel_change,
+        gap=final.gap,
+        marginal_error=marg_err,
+        converged=final.done,
+    )
+
+
+def pseudo_rewards(
+    C_expert: jax.Array,
+    C_agent: jax.Array,
+    coupling: jax.Array,
+    a: Optional[jax.Array] = None,
+    b: Optional[jax.Array] = None,
+) -> jax.Array:
+    """GWIL pseudo-reward of every agent step (the paper's eq. (rew) without the T_A factor).
+
+    r_j = -Σ_{i,i',j'} (C_e[i,i'] - C_a[j,j'])² θ[i,j] θ[i',j'], so Σ_j r_j = -GW²(θ).
+
+    Args:
+      C_expert: (n, n); C_agent: (m, m); coupling: (n, m) from `solve`.
+      a, b: the marginals the coupling was solved with; only their zero entries are used
+        (padded agent steps get reward 0). Default: the coupling's own marginals.
+    Returns:
+      (m,) float32 rewards, ≤ 0.
+    """
+    n, m = C_expert.shape[0], C_agent.shape[0]
+    chex.assert_shape(coupling, (n, m))
+    T = coupling.astype(jnp.float32)
+    C_e, C_a = C_expert.astype(jnp.float32), C_agent.astype(jnp.float32)
+    p, q = T.sum(1), T.sum(0)
+    if a is not None:
+        T = jnp.where((jnp.asarray(a) > 0)[:, None], T, 0.0)
+    if b is not None:
+        T = jnp.where((jnp.asarray(b) > 0)[None, :], T, 0.0)
+    # Per column j: Σ_i T_ij [(C_e² p)_i + (C_a² q)_j] - 2 Σ_i T_ij (C_e T C_a)_ij.
+    prod = _sandwich(C_e, T, C_a, lax.Precision.HIGHEST)
+    per_pair = (_const_term(C_e, C_a, p, q) - 2.0 * prod) * T
+    return -per_pair.sum(0)

@@ -1,0 +1,169 @@
+"""The GW engine against POT, and its invariants (CPU, small problems)."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import ot
+import pytest
+
+from gwil_jax import gw
+
+T = 40
+
+
+def _walk(rng, steps, dim):
+    return np.cumsum(rng.normal(size=(steps, dim)), axis=0)
+
+
+def _dist(x, mask=None):
+    return gw.pairwise_distances(jnp.asarray(x, jnp.float32), None if mask is None else jnp.asarray(mask))
+
+
+@functools.lru_cache(maxsize=None)
+def _batched(method):
+    return jax.jit(jax.vmap(functools.partial(gw.solve, method=method)))
+
+
+@pytest.fixture(scope="module")
+def pairs():
+    """Eight random-walk pairs of different dimensions (3-d expert, 5-d agent) with POT's answers."""
+    rng = np.random.default_rng(0)
+    Ce, Ca, pot_cg, pot_ent = [], [], [], []
+    for _ in range(8):
+        ce = np.asarray(_dist(_walk(rng, T, 3)), np.float64)
+        ca = np.asarray(_dist(_walk(rng, T, 5)), np.float64)
+        p = q = ot.unif(T)
+        _, log = ot.gromov.gromov_wasserstein(ce, ca, p, q, "square_loss", log=True)
+        plan = ot.gromov.entropic_gromov_wasserstein(ce, ca, p, q, "square_loss", epsilon=5e-3, max_iter=1000)
+        pot_ent.append(ot.gromov.gwloss(*ot.gromov.init_matrix(ce, ca, p, q, "square_loss"), plan))
+        Ce.append(ce), Ca.append(ca), pot_cg.append(log["gw_dist"])
+    stack = lambda xs: jnp.asarray(np.stack(xs), jnp.float32)  # noqa: E731
+    return stack(Ce), stack(Ca), np.array(pot_cg), np.array(pot_ent)
+
+
+def test_pairwise_distances_matches_numpy():
+    x = np.random.default_rng(1).normal(size=(30, 4)) * 100.0 + 1e3
+    ref = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    np.testing.assert_allclose(_dist(x), ref / ref.max(), atol=1e-5)
+
+
+def test_cg_matches_or_beats_pot(pairs):
+    Ce, Ca, pot_cg, _ = pairs
+    out = _batched("cg")(Ce, Ca)
+    ratio = np.asarray(out.cost) / pot_cg
+    plan = np.asarray(out.coupling)
+    np.testing.assert_allclose(plan.sum(2), 1.0 / T, atol=1e-4)
+    np.testing.assert_allclose(plan.sum(1), 1.0 / T, atol=1e-4)
+    assert np.median(ratio) <= 1.02, ratio
+    assert np.mean(ratio <= 1.02) >= 0.75, ratio
+    # The reported cost is the GW² of the returned plan, recomputed independently here.
+    for k in range(2):
+        ce, ca = np.asarray(Ce[k], np.float64), np.asarray(Ca[k], np.float64)
+        ref = ot.gromov.gwloss(*ot.gromov.init_matrix(ce, ca, plan[k].sum(1), plan[k].sum(0), "square_loss"), plan[k])
+        np.testing.assert_allclose(out.cost[k], ref, rtol=1e-4)
+
+
+def test_entropic_matches_pot(pairs):
+    Ce, Ca, _, pot_ent = pairs
+    out = _batched("entropic")(Ce, Ca)
+    np.testing.assert_allclose(np.asarray(out.cost), pot_ent, rtol=2e-2)
+    assert float(jnp.max(out.marginal_error)) < 1e-4
+
+
+def test_rigid_transform_gives_zero_gw_and_the_permutation():
+    """Theorem 1: an isometry (rotation, reflection, translation, embedding in 5-d)."""
+    rng = np.random.default_rng(2)
+    x = _walk(rng, T, 3)
+    Q, _ = np.linalg.qr(rng.normal(size=(5, 5)))
+    Q[:, 0] *= -1.0  # make sure a reflection is involved
+    y = np.concatenate([x, np.zeros((T, 2))], axis=1) @ Q.T + 7.0
+    perm = rng.permutation(T)
+    out = gw.solve(_dist(x), _dist(y[perm]))
+    assert float(out.cost) < 1e-5
+    np.testing.assert_array_equal(np.argmax(np.asarray(out.coupling), axis=1), np.argsort(perm))
+
+
+@pytest.mark.parametrize("method", ["cg", "entropic"])
+def test_padding_is_invisible(method):
+    rng = np.random.default_rng(3)
+    n, m, pad = 30, 25, 10
+    xe, xa = _walk(rng, n, 4), _walk(rng, m, 6)
+    ref = gw.solve(_dist(xe), _dist(xa), method=method)
+
+    mask = np.arange(m + pad) < m
+    xa_pad = np.concatenate([xa, rng.normal(size=(pad, 6)) * 1e3])  # garbage in the padding
+    Ca_pad = _dist(xa_pad, mask)
+    b = jnp.asarray(mask / m, jnp.float32)
+    out = gw.solve(_dist(xe), Ca_pad, b=b, method=method)
+
+    # Same problem, other array shapes: float32 summation order differs, and exp(·/ε) at
+    # ε = 1e-4 amplifies it to ~1e-5 on entries of size 1/30.
+    np.testing.assert_allclose(out.coupling[:, :m], ref.coupling, atol=5e-5)
+    np.testing.assert_array_equal(np.asarray(out.coupling[:, m:]), 0.0)
+    np.testing.assert_allclose(out.cost, ref.cost, rtol=1e-3, atol=1e-8)
+    r = gw.pseudo_rewards(_dist(xe), Ca_pad, out.coupling, b=b)
+    np.testing.assert_allclose(r[:m], gw.pseudo_rewards(_dist(xe), _dist(xa), ref.coupling), rtol=1e-3, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(r[m:]), 0.0)
+
+
+def test_pseudo_rewards_sum_to_minus_gw(pairs):
+    Ce, Ca, _, _ = pairs
+    out = gw.solve(Ce[0], Ca[0])
+    r = gw.pseudo_rewards(Ce[0], Ca[0], out.coupling)
+    assert r.shape == (T,)
+    assert np.all(np.asarray(r) <= 1e-9)
+    np.testing.assert_allclose(r.sum(), -out.cost, rtol=1e-4)
+    # Brute force over the 4-index sum on a tiny problem.
+    ce, ca, plan = np.asarray(Ce[0][:6, :6]), np.asarray(Ca[0][:5, :5]), np.random.default_rng(4).random((6, 5))
+    plan /= plan.sum()
+    loss = (ce[:, :, None, None] - ca[None, None, :, :]) ** 2  # indices (i, i', j, j')
+    brute = -np.einsum("ikjl,ij,kl->j", loss, plan, plan)
+    np.testing.assert_allclose(gw.pseudo_rewards(jnp.asarray(ce), jnp.asarray(ca), jnp.asarray(plan)), brute, rtol=1e-4)
+
+
+def test_vmap_and_jit_equal_single_calls(pairs):
+    Ce, Ca, _, _ = pairs
+    batched = _batched("cg")(Ce, Ca)
+    jitted = jax.jit(gw.solve)
+    for k in range(len(Ce)):
+        single, compiled = gw.solve(Ce[k], Ca[k]), jitted(Ce[k], Ca[k])
+        np.testing.assert_allclose(compiled.coupling, single.coupling, atol=1e-6)
+        # A batched matmul sums in another order; at ε = 1e-4 that float noise can move a
+        # little mass between near-tied matches, never the cost.
+        np.testing.assert_allclose(batched.cost[k], single.cost, rtol=5e-3)
+        assert float(jnp.abs(batched.coupling[k] - single.coupling).sum()) < 0.05
+
+
+@pytest.mark.parametrize(
+    "name,xe,xa",
+    [
+        ("constant", np.zeros((12, 3)), np.ones((10, 2))),
+        ("repeated", np.repeat(np.arange(4.0)[:, None], 3, 0), np.repeat(np.arange(3.0)[:, None], 4, 0)),
+        ("single step", np.ones((1, 3)), np.ones((1, 2))),
+        ("huge scale", np.random.default_rng(5).normal(size=(12, 3)) * 1e18, np.random.default_rng(6).normal(size=(9, 2))),
+        ("tiny scale", np.random.default_rng(7).normal(size=(12, 3)) * 1e-18, np.random.default_rng(8).normal(size=(9, 2))),
+    ],
+)
+def test_degenerate_inputs_stay_finite(name, xe, xa):
+    Ce, Ca = _dist(xe), _dist(xa)
+    assert np.all(np.isfinite(np.asarray(Ce))) and float(Ce.max()) <= 1.0
+    for method in ("cg", "entropic"):
+        out = gw.solve(Ce, Ca, method=method)
+        plan = np.asarray(out.coupling)
+        assert np.all(np.isfinite(plan)) and np.all(plan >= 0), name
+        np.testing.assert_allclose(plan.sum(1), 1.0 / len(xe), atol=1e-5)
+        np.testing.assert_allclose(plan.sum(0), 1.0 / len(xa), atol=1e-5)
+        assert np.isfinite(float(out.cost)) and float(out.cost) >= -1e-6
+        assert np.all(np.isfinite(np.asarray(gw.pseudo_rewards(Ce, Ca, out.coupling))))
+
+
+def test_bad_arguments_raise_clear_errors():
+    C = jnp.zeros((4, 4))
+    with pytest.raises(ValueError, match="unknown GW method"):
+        gw.solve(C, C, method="sinkhorn")
+    with pytest.raises(ValueError, match="at least 1"):
+        gw.solve(C, C, max_iters=0)
+    with pytest.raises(AssertionError):
+        gw.solve(C, jnp.zeros((4, 3)))
