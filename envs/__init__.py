@@ -1,0 +1,46 @@
+"""The tasks of the paper's domain pairs, as batched MJX environments with the Brax API.
+
+    import envs
+    env = envs.make("cartpole_swingup")        # a brax.envs.Env on the MJX pipeline
+    envs.names()                                # every registered task
+
+A new task: one file per family defining a `base.Task` subclass, one line in `_REGISTRY`.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Callable, Dict, List
+
+from envs import base
+from envs.base import AS_SHIPPED, FAST, MJXSettings, Task
+from envs.cartpole import CartpoleSwingup
+from envs.cheetah import CheetahRun
+from envs.maze import PointMassMaze
+from envs.pendulum import PendulumSwingup
+from envs.walker import Walker
+
+_REGISTRY: Dict[str, Callable[..., Task]] = {
+    "pendulum_swingup": PendulumSwingup,
+    "cartpole_swingup": CartpoleSwingup,
+    "cartpole_swingup_sparse": functools.partial(CartpoleSwingup, sparse=True),
+    "cheetah_run": CheetahRun,
+    "walker_walk": functools.partial(Walker, move_speed=1.0),
+    "walker_run": functools.partial(Walker, move_speed=8.0),
+    "point_mass_maze": PointMassMaze,
+    "point_mass_maze_reflected": functools.partial(PointMassMaze, reflected=True),
+}
+
+
+def names() -> List[str]:
+    return sorted(_REGISTRY)
+
+
+def make(name: str, **kwargs) -> Task:
+    """A fresh task by registry name; keyword arguments go to its constructor."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown task {name!r}; known tasks: {', '.join(names())}")
+    return _REGISTRY[name](**kwargs)
+
+
+__all__ = ["AS_SHIPPED", "FAST", "MJXSettings", "Task", "base", "make", "names"]

@@ -1,0 +1,30 @@
+"""Pendulum swing-up (dm_control `pendulum.swingup`): obs = (pole zz, pole xz, angular velocity)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from envs import base
+
+_COSINE_BOUND = float(jnp.cos(jnp.deg2rad(8.0)))
+
+
+class PendulumSwingup(base.Task):
+    episode_length = 1000  # 20 s at dt 0.02
+
+    def __init__(self, settings: base.MJXSettings = base.AS_SHIPPED):
+        super().__init__(base.load_dm_control("pendulum", settings), n_frames=1)
+        self._pole = self.mj_model.body("pole").id
+
+    def initial_state(self, rng):
+        qpos = jax.random.uniform(rng, (1,), minval=-jnp.pi, maxval=jnp.pi)
+        return qpos, jnp.zeros(1)
+
+    def observation(self, data):
+        xmat = data.xmat[self._pole]
+        return jnp.stack([xmat[2, 2], xmat[0, 2], data.qvel[0]])
+
+    def reward_terms(self, data, action, info):
+        upright = base.tolerance(data.xmat[self._pole, 2, 2], (_COSINE_BOUND, 1.0))
+        return upright, {"upright": upright}
