@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import mujoco
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
+from mujoco import mjx
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,6 +141,16 @@ class Task(PipelineEnv):
         """Physics steps taken after the initial state (cheetah lets itself fall)."""
         return data
 
+    def refresh(self, data):
+        """Bring position- and velocity-derived fields up to date after a step.
+
+        `mjx.step` computes xpos, xmat and sensors *before* integrating, so after a step they
+        describe the previous state; dm_control re-runs the kinematics after every step and
+        its observations and rewards read the new state. Tasks that only read kinematics
+        override this with the cheaper `mjx.kinematics`.
+        """
+        return mjx.forward(self.sys, data)
+
     def observation(self, data) -> jax.Array:
         raise NotImplementedError
 
@@ -161,7 +172,7 @@ class Task(PipelineEnv):
         return State(data, self.observation(data), jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
-        data = self.pipeline_step(state.pipeline_state, action)
+        data = self.refresh(self.pipeline_step(state.pipeline_state, action))
         info = {**state.info, **self.next_info(data, state.info)}
         reward, terms = self.reward_terms(data, action, info)
         metrics = {f"reward/{k}": v for k, v in terms.items()}

@@ -10,6 +10,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mujoco import mjx
+
 from envs import base
 
 _CART_RANGE = (-0.25, 0.25)
@@ -29,6 +31,9 @@ class CartpoleSwingup(base.Task):
         k1, k2 = jax.random.split(rng)
         qpos = jnp.array([0.0, jnp.pi]) + 0.01 * jax.random.normal(k1, (2,))
         return qpos, 0.01 * jax.random.normal(k2, (2,))
+
+    def refresh(self, data):
+        return mjx.kinematics(self.sys, data)  # obs and reward read xmat/qpos/qvel only
 
     def observation(self, data):
         xmat = data.xmat[self._pole]

@@ -17,6 +17,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from mujoco import mjx
+
 from envs import base
 
 HALF = 0.4  # the arena is [-HALF, HALF]²
@@ -95,6 +97,9 @@ class PointMassMaze(base.Task):
     def initial_state(self, rng):
         # A fixed start, as the paper's maze: one expert trajectory defines the task.
         return self.start, jnp.zeros(2)
+
+    def refresh(self, data):
+        return mjx.kinematics(self.sys, data)  # obs and reward read xmat/qpos/qvel only
 
     def observation(self, data):
         return jnp.concatenate([data.qvel[:2], data.qpos[:2], self.goal])

@@ -5,6 +5,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from mujoco import mjx
+
 from envs import base
 
 _COSINE_BOUND = float(jnp.cos(jnp.deg2rad(8.0)))
@@ -20,6 +22,9 @@ class PendulumSwingup(base.Task):
     def initial_state(self, rng):
         qpos = jax.random.uniform(rng, (1,), minval=-jnp.pi, maxval=jnp.pi)
         return qpos, jnp.zeros(1)
+
+    def refresh(self, data):
+        return mjx.kinematics(self.sys, data)  # obs and reward read xmat/qpos/qvel only
 
     def observation(self, data):
         xmat = data.xmat[self._pole]

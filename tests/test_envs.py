@@ -1,0 +1,160 @@
+"""The MJX tasks against dm_control (the reference simulator), the maze's mirror symmetry,
+and batching / auto-reset through brax's wrappers. CPU, short rollouts."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from brax.envs import training as brax_training
+from brax.envs.base import State
+
+import envs
+from envs import maze
+
+suite = pytest.importorskip("dm_control.suite")
+
+DMC = {
+    "pendulum_swingup": ("pendulum", "swingup"),
+    "cartpole_swingup": ("cartpole", "swingup"),
+    "cheetah_run": ("cheetah", "run"),
+    "walker_walk": ("walker", "walk"),
+}
+# (task, settings, steps checked, max |qpos error| measured there × ~10, reward-sum tolerance).
+# MJX in float32 vs MuJoCo in float64. The FAST settings (4 solver / 8 line-search iterations,
+# floor-only contacts) cost the walker its trajectory after ~20 contact-rich steps (error 0.04
+# at step 25, ~1 at step 50 from a random fall), so for it only the first 10 steps are held
+# to the state tolerance; its 50-step reward sum stayed within 2 %.
+ROLLOUTS = [
+    ("pendulum_swingup", None, 50, 1e-5, 0.02),
+    ("cartpole_swingup", None, 50, 1e-5, 0.02),
+    ("cheetah_run", envs.AS_SHIPPED, 50, 1e-5, 0.02),
+    ("cheetah_run", envs.FAST, 50, 1e-5, 0.02),
+    ("walker_walk", envs.AS_SHIPPED, 50, 5e-3, 0.02),
+    ("walker_walk", envs.FAST, 10, 1e-4, 0.03),
+]
+
+
+def _flat(observation):
+    return np.concatenate([np.ravel(v) for v in observation.values()])
+
+
+@functools.lru_cache(maxsize=None)
+def _compiled(name, settings):
+    env = envs.make(name, **({} if settings is None else {"settings": settings}))
+    return env, jax.jit(env.pipeline_init), jax.jit(env.step)
+
+
+@pytest.mark.parametrize("name,settings,steps,qpos_tol,reward_rtol", ROLLOUTS)
+def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
+    env, init, step = _compiled(name, settings)
+    dm = suite.load(*DMC[name], task_kwargs={"random": 1})
+    ts = dm.reset()
+    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
+    state = State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+    np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=1e-4)
+
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(50, env.action_size))
+    ours, theirs, errors = [], [], []
+    for action in actions:
+        ts = dm.step(action)
+        state = step(state, jnp.asarray(action, jnp.float32))
+        ours.append(float(state.reward)), theirs.append(ts.reward)
+        errors.append(np.abs(dm.physics.data.qpos - np.asarray(state.pipeline_state.qpos)).max())
+    assert max(errors[:steps]) < qpos_tol, errors
+    assert abs(sum(ours) - sum(theirs)) <= reward_rtol * max(abs(sum(theirs)), 1.0), (sum(ours), sum(theirs))
+    if steps == 50:  # same observation and reward as dm_control after the same steps
+        np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=max(1e-4, 10 * qpos_tol))
+
+    # At one and the same physics state (dm_control's), observation and reward agree to 1e-4.
+    same = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32),
+                ctrl=jnp.asarray(actions[-1], jnp.float32))
+    np.testing.assert_allclose(env.observation(same), _flat(ts.observation), atol=1e-4)
+    reward, _ = env.reward_terms(same, jnp.asarray(actions[-1], jnp.float32), state.info)
+    np.testing.assert_allclose(float(reward), dm.task.get_reward(dm.physics), atol=1e-4)
+
+
+def test_initial_state_distributions_match_dm_control():
+    """Same marginal ranges as dm_control's initialize_episode (pendulum, cartpole)."""
+    keys = jax.random.split(jax.random.PRNGKey(0), 256)
+    pend = envs.make("pendulum_swingup")
+    q = jax.vmap(lambda k: pend.initial_state(k)[0])(keys)
+    assert float(q.min()) >= -np.pi and float(q.max()) < np.pi and float(q.std()) > 1.5
+    cart = envs.make("cartpole_swingup")
+    q, v = jax.vmap(cart.initial_state)(keys)
+    np.testing.assert_allclose(q.mean(0), [0.0, np.pi], atol=3e-3)
+    np.testing.assert_allclose(q.std(0), [0.01, 0.01], rtol=0.2)
+    np.testing.assert_allclose(v.std(0), [0.01, 0.01], rtol=0.2)
+
+
+@pytest.fixture(scope="module")
+def mazes():
+    return envs.make("point_mass_maze"), envs.make("point_mass_maze_reflected")
+
+
+def _steer(obs, waypoints):
+    """A scripted controller along the corridor: head for the next waypoint."""
+    pos = obs[2:4]
+    progress = maze.corridor_progress(pos, waypoints)
+    lengths = np.linalg.norm(np.diff(np.asarray(waypoints), axis=0), axis=1)
+    k = min(int(np.searchsorted(np.cumsum(lengths) / lengths.sum(), float(progress) + 1e-3)), len(lengths) - 1)
+    return jnp.clip(10.0 * (waypoints[k + 1] - pos) - 2.0 * obs[:2], -1.0, 1.0)
+
+
+def test_reflected_maze_is_the_mirror_image(mazes):
+    plain, mirrored = mazes
+    R = jnp.tile(plain.reflection * mirrored.reflection, 3)  # diag(1, -1, 1, -1, 1, -1)
+    np.testing.assert_allclose(mirrored.start, plain.start * jnp.array([1, -1]))
+    np.testing.assert_allclose(mirrored.goal, plain.goal * jnp.array([1, -1]))
+    walls = lambda env: np.asarray(env.mj_model.geom_pos[[env.mj_model.geom(f"wall{i}").id for i in range(5)]])  # noqa: E731
+    np.testing.assert_allclose(walls(mirrored), walls(plain) * np.array([1, -1, 1]))
+
+    step_a, step_b = jax.jit(plain.step), jax.jit(mirrored.step)
+    a, b = plain.reset(jax.random.PRNGKey(0)), mirrored.reset(jax.random.PRNGKey(1))
+    np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-6)
+    steps, done = 0, 0.0
+    while done == 0.0 and steps < 600:  # the scripted path hits walls: contacts are mirrored too
+        action = _steer(a.obs, plain.waypoints)
+        a, b = step_a(a, action), step_b(b, action * jnp.array([1.0, -1.0]))
+        np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-4)
+        done, steps = float(a.done), steps + 1
+    # Reaching the goal ends the episode, with the sparse reward, in both mazes at once.
+    assert done == 1.0 and float(b.done) == 1.0, steps
+    assert float(a.metrics["reward/sparse"]) == 1.0 and float(a.reward) == 1.0
+    assert float(a.metrics["reward/progress"]) > 0.95
+
+
+def test_maze_dense_reward_and_bad_reward_name():
+    dense = envs.make("point_mass_maze", reward="dense")
+    state = dense.reset(jax.random.PRNGKey(0))
+    state = dense.step(state, jnp.array([0.0, -1.0]))  # into the corridor: progress > 0
+    assert -1.0 < float(state.reward) < -0.9
+    with pytest.raises(ValueError, match="reward must be"):
+        envs.make("point_mass_maze", reward="shaped")
+    with pytest.raises(ValueError, match="unknown task"):
+        envs.make("hopper_hop")
+
+
+def test_vmap_step_equals_single_steps_and_auto_reset():
+    env = envs.make("cartpole_swingup")
+    wrapped = brax_training.wrap(env, episode_length=5, action_repeat=1)  # Episode+Vmap+AutoReset
+    keys = jax.random.split(jax.random.PRNGKey(0), 4)
+    state = jax.jit(wrapped.reset)(keys)
+    step = jax.jit(wrapped.step)
+    actions = jax.random.uniform(jax.random.PRNGKey(1), (5, 4, 1), minval=-1, maxval=1)
+
+    single_step = jax.jit(env.step)
+    singles = [env.reset(k) for k in keys]
+    first_obs = state.obs
+    for t in range(5):
+        state = step(state, actions[t])
+        singles = [single_step(s, actions[t, i]) for i, s in enumerate(singles)]
+        if t < 4:
+            for i, s in enumerate(singles):
+                np.testing.assert_allclose(state.obs[i], s.obs, atol=1e-6)
+                np.testing.assert_allclose(state.reward[i], s.reward, atol=1e-6)
+    # Step 5 ends the episode: done is set and the state is back at the first observation.
+    np.testing.assert_array_equal(np.asarray(state.done), 1.0)
+    np.testing.assert_allclose(state.obs, first_obs, atol=1e-6)
+    assert sorted(envs.names()) == envs.names() and "walker_run" in envs.names()
