@@ -63,6 +63,8 @@ def dm_control_steps_per_s(name, steps=2000):
         from dm_control import suite
     except ImportError:
         return None
+    if not hasattr(suite, "load"):  # only the model files are present (e.g. carried to a GPU)
+        return None
     import numpy as np
 
     env = suite.load(*DMC_NAMES[name], task_kwargs={"random": 0})
