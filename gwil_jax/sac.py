@@ -1,0 +1,168 @@
+"""Soft actor-critic (Haarnoja et al. 2018) in Flax + optax: networks, losses, one update.
+
+Tanh-squashed Gaussian actor, twin Q critics with Polyak-averaged targets, and a learned
+temperature with target entropy −|A|. Everything is a pure function of a `SACState`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Dict, NamedTuple, Sequence, Tuple
+
+import chex
+import flax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+
+from gwil_jax.replay import Transition
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SACConfig:
+    """SAC hyperparameters (defaults suit hundreds of parallel envs and large batches)."""
+
+    hidden: Tuple[int, ...] = (256, 256)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    alpha_lr: float = 3e-4
+    discount: float = 0.99
+    tau: float = 0.005  # Polyak factor of the target critics
+    batch_size: int = 512
+    init_alpha: float = 1.0
+    reward_scale: float = 1.0
+
+
+class MLP(nn.Module):
+    features: Sequence[int]
+    activate_final: bool = False
+
+    @nn.compact
+    def __call__(self, x):
+        for i, width in enumerate(self.features):
+            x = nn.Dense(width, kernel_init=nn.initializers.lecun_uniform())(x)
+            if i < len(self.features) - 1 or self.activate_final:
+                x = nn.relu(x)
+        return x
+
+
+class Actor(nn.Module):
+    """obs (…, d_obs) → (mean, log_std), each (…, d_act), before the tanh squash."""
+
+    action_size: int
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs):
+        h = MLP(tuple(self.hidden), activate_final=True)(obs)
+        out = nn.Dense(2 * self.action_size)(h)
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+
+class TwinCritic(nn.Module):
+    """(obs, action) → (…, 2): two independent Q estimates."""
+
+    hidden: Sequence[int]
+
+    @nn.compact
+    def __call__(self, obs, action):
+        x = jnp.concatenate([obs, action], axis=-1)
+        q = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=-1,
+                    axis_size=2)(tuple(self.hidden) + (1,))(x)
+        return q[..., 0, :]
+
+
+@flax.struct.dataclass
+class SACState:
+    actor: flax.core.FrozenDict
+    critic: flax.core.FrozenDict
+    target_critic: flax.core.FrozenDict
+    log_alpha: jax.Array
+    actor_opt: optax.OptState
+    critic_opt: optax.OptState
+    alpha_opt: optax.OptState
+    updates: jax.Array  # () int32, gradient steps taken
+
+
+class SAC(NamedTuple):
+    """The pure functions of one SAC agent (built by `make_sac`)."""
+
+    init: Callable[[jax.Array], SACState]
+    update: Callable[[SACState, Transition, jax.Array], Tuple[SACState, Dict[str, jax.Array]]]
+    act: Callable[..., jax.Array]
+
+
+def _squashed_sample(mean, log_std, key):
+    """Reparameterised tanh-Gaussian sample and its log-probability (…,)."""
+    std = jnp.exp(log_std)
+    u = mean + std * jax.random.normal(key, mean.shape)
+    log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
+    # log |d tanh(u)/du| = 2 (log 2 - u - softplus(-2u)), numerically stable.
+    log_prob -= jnp.sum(2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u)), axis=-1)
+    return jnp.tanh(u), log_prob
+
+
+def make_sac(obs_size: int, action_size: int, cfg: SACConfig = SACConfig()) -> SAC:
+    actor, critic = Actor(action_size, cfg.hidden), TwinCritic(cfg.hidden)
+    actor_tx, critic_tx, alpha_tx = optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr), optax.adam(cfg.alpha_lr)
+    target_entropy = -float(action_size)
+
+    def init(key):
+        k_actor, k_critic = jax.random.split(key)
+        obs, act = jnp.zeros((1, obs_size)), jnp.zeros((1, action_size))
+        actor_params = actor.init(k_actor, obs)
+        critic_params = critic.init(k_critic, obs, act)
+        log_alpha = jnp.asarray(jnp.log(cfg.init_alpha), jnp.float32)
+        return SACState(actor_params, critic_params, critic_params, log_alpha, actor_tx.init(actor_params),
+                        critic_tx.init(critic_params), alpha_tx.init(log_alpha), jnp.zeros((), jnp.int32))
+
+    def act(actor_params, obs, key=None, deterministic=False):
+        """obs (…, d_obs) → action (…, d_act) in [-1, 1]."""
+        mean, log_std = actor.apply(actor_params, obs)
+        if deterministic:
+            return jnp.tanh(mean)
+        return _squashed_sample(mean, log_std, key)[0]
+
+    def critic_loss(critic_params, state, batch, key):
+        alpha = jnp.exp(state.log_alpha)
+        next_action, next_log_prob = _squashed_sample(*actor.apply(state.actor, batch.next_obs), key)
+        next_q = critic.apply(state.target_critic, batch.next_obs, next_action).min(-1) - alpha * next_log_prob
+        target = cfg.reward_scale * batch.reward + cfg.discount * batch.discount * next_q
+        q = critic.apply(critic_params, batch.obs, batch.action)
+        err = (q - jax.lax.stop_gradient(target)[..., None]) * batch.mask[..., None]
+        return 0.5 * jnp.sum(err**2) / jnp.maximum(batch.mask.sum(), 1.0), q.mean()
+
+    def actor_loss(actor_params, state, batch, key):
+        alpha = jnp.exp(state.log_alpha)
+        action, log_prob = _squashed_sample(*actor.apply(actor_params, batch.obs), key)
+        q = critic.apply(state.critic, batch.obs, action).min(-1)
+        return jnp.mean(alpha * log_prob - q), log_prob
+
+    def alpha_loss(log_alpha, log_prob):
+        return -jnp.mean(log_alpha * jax.lax.stop_gradient(log_prob + target_entropy))
+
+    def update(state: SACState, batch: Transition, key: jax.Array):
+        chex.assert_shape(batch.obs, (None, obs_size))
+        k_critic, k_actor = jax.random.split(key)
+        (c_loss, q_mean), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(state.critic, state, batch, k_critic)
+        c_upd, critic_opt = critic_tx.update(c_grad, state.critic_opt)
+        critic_params = optax.apply_updates(state.critic, c_upd)
+        state = state.replace(critic=critic_params, critic_opt=critic_opt,
+                              target_critic=optax.incremental_update(critic_params, state.target_critic, cfg.tau))
+
+        (a_loss, log_prob), a_grad = jax.value_and_grad(actor_loss, has_aux=True)(state.actor, state, batch, k_actor)
+        a_upd, actor_opt = actor_tx.update(a_grad, state.actor_opt)
+        al_loss, al_grad = jax.value_and_grad(alpha_loss)(state.log_alpha, log_prob)
+        al_upd, alpha_opt = alpha_tx.update(al_grad, state.alpha_opt)
+        state = state.replace(actor=optax.apply_updates(state.actor, a_upd), actor_opt=actor_opt,
+                              log_alpha=optax.apply_updates(state.log_alpha, al_upd), alpha_opt=alpha_opt,
+                              updates=state.updates + 1)
+        metrics = {"sac/critic_loss": c_loss, "sac/actor_loss": a_loss, "sac/alpha": jnp.exp(state.log_alpha),
+                   "sac/q": q_mean, "sac/entropy": -log_prob.mean()}
+        return state, metrics
+
+    return SAC(init, update, act)

@@ -1,0 +1,170 @@
+"""Train a SAC expert on a task's true reward, then record its demonstration.
+
+    python -m gwil_jax.train_expert --env cartpole_swingup              # preset by device
+    python -m gwil_jax.train_expert --env cartpole_swingup --run-dir runs/cp --resume
+
+Writes into `--run-dir`: config.json, metrics.jsonl, orbax checkpoints; at the end one
+deterministic episode (1000 steps, or until the task ends it) to
+`experiments/demos/<env>.npz` (or `--demo-out`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from importlib import metadata
+
+import jax
+import numpy as np
+
+import envs
+from gwil_jax import checkpoint, demos, sac, train
+
+PRESETS = {
+    # A smoke-sized run that finishes in minutes on 2 CPU cores (it will not make an expert).
+    "cpu": dict(num_envs=16, unroll_length=1, updates_per_iteration=4, num_iterations=200, warmup_steps=512,
+                replay_capacity=100_000, sac=sac.SACConfig(batch_size=128)),
+    "gpu": dict(num_envs=256, unroll_length=1, updates_per_iteration=32, num_iterations=6000, warmup_steps=8192,
+                replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
+}
+
+
+class UsageError(Exception):
+    pass
+
+
+@functools.lru_cache(maxsize=8)
+def compiled(cfg: train.TrainConfig):
+    """A trainer and its jitted functions, shared by every run of the same config in a process."""
+    trainer = train.make_trainer(cfg)
+    # init is jitted too: its outputs are then distinct buffers (an auto-reset state shares
+    # arrays with its first state), which the donating iteration needs.
+    return (trainer, jax.jit(trainer.init), jax.jit(trainer.iteration, donate_argnums=0),
+            jax.jit(trainer.evaluate), jax.jit(trainer.record))
+
+
+def _versions():
+    out = {}
+    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "brax", "flax", "optax"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="python -m gwil_jax.train_expert", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", required=True, help=f"task name: {', '.join(envs.names())}")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="default: gpu if a GPU is present, else cpu")
+    p.add_argument("--iterations", type=int, help="override the preset's number of iterations")
+    p.add_argument("--num-envs", type=int)
+    p.add_argument("--updates-per-iteration", type=int)
+    p.add_argument("--episode-length", type=int, help="default: the task's (1000)")
+    p.add_argument("--minutes", type=float, help="stop training after this wall-clock budget")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-every", type=int, default=200, help="iterations between evaluations")
+    p.add_argument("--checkpoint-every", type=int, default=500, help="iterations between checkpoints")
+    p.add_argument("--run-dir", help="default: runs/expert-<env>-<timestamp>")
+    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
+    p.add_argument("--demo-out", help="default: experiments/demos/<env>.npz")
+    p.add_argument("--no-demo", action="store_true", help="do not record a demonstration")
+    return p.parse_args(argv)
+
+
+def config_from(args) -> train.TrainConfig:
+    if args.env not in envs.names():
+        raise UsageError(f"unknown task {args.env!r}; known tasks: {', '.join(envs.names())}")
+    preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    kw = dict(PRESETS[preset], env=args.env)
+    for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"),
+                        ("updates_per_iteration", "updates_per_iteration"), ("episode_length", "episode_length")):
+        if getattr(args, flag) is not None:
+            kw[field] = getattr(args, flag)
+    try:
+        return train.TrainConfig(**kw)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def run(args) -> dict:
+    cfg = config_from(args)
+    run_dir = args.run_dir or os.path.join("runs", f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
+    config_path = os.path.join(run_dir, "config.json")
+    cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
+    if args.resume:
+        if not os.path.isfile(config_path):
+            raise UsageError(f"--resume: no run to resume in {run_dir}")
+        with open(config_path) as f:
+            if json.dumps(json.load(f), sort_keys=True) != cfg_json:
+                raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+    elif os.path.exists(run_dir):
+        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+    os.makedirs(run_dir, exist_ok=True)
+    with open(config_path, "w") as f:
+        f.write(cfg_json)
+
+    from tqdm import tqdm
+
+    trainer, init, iteration, evaluate, record = compiled(cfg)
+    state = init(jax.random.PRNGKey(args.seed))
+    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    if args.resume:
+        restored = checkpoint.restore_latest(mgr, state)
+        state = restored if restored is not None else state
+    start_iter = int(state.iteration)
+    eval_key = jax.random.PRNGKey(args.seed + 10_000)
+    t0, last_return = time.time(), float("nan")
+    log = open(os.path.join(run_dir, "metrics.jsonl"), "a")
+    bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,
+               desc=args.env, file=sys.stderr, disable=None)
+    for i in bar:
+        state, metrics = iteration(state)
+        done = i + 1
+        if done % args.eval_every == 0 or done == cfg.num_iterations:
+            last_return = float(evaluate(state, jax.random.fold_in(eval_key, done)))
+            row = {"iteration": done, "env_steps": int(state.env_steps), "seconds": time.time() - t0,
+                   "eval/return": last_return, **{k: float(v) for k, v in metrics.items()}}
+            log.write(json.dumps(row) + "\n"), log.flush()
+            bar.set_postfix(ret=f"{last_return:.1f}", steps=int(state.env_steps))
+        if done % args.checkpoint_every == 0:
+            checkpoint.save(mgr, done, state)
+        if args.minutes is not None and time.time() - t0 > 60 * args.minutes:
+            break
+    bar.close()
+    checkpoint.save(mgr, int(state.iteration), state)
+    wall = time.time() - t0
+    if np.isnan(last_return):
+        last_return = float(evaluate(state, eval_key))
+    summary = {"env": args.env, "eval_return": last_return, "iterations": int(state.iteration),
+               "env_steps": int(state.env_steps), "train_seconds_this_run": wall, "run_dir": run_dir}
+    if not args.no_demo:
+        ep = jax.device_get(record(state, jax.random.PRNGKey(args.seed + 20_000)))
+        n = int(ep["valid"].sum())
+        meta = {"env": args.env, "return": float(ep["reward"][:n].sum()), "seed": args.seed,
+                "training_env_steps": int(state.env_steps), "training_iterations": int(state.iteration),
+                "wall_clock_s": wall, "device": jax.devices()[0].device_kind, "versions": _versions(),
+                "config": json.loads(cfg_json)}
+        out = args.demo_out or os.path.join("experiments", "demos", f"{args.env}.npz")
+        demos.save(out, demos.Demo(ep["obs"][:n], ep["action"][:n], ep["reward"][:n], meta))
+        summary.update(demo=out, demo_return=meta["return"], demo_steps=n)
+    print(json.dumps(summary))
+    return summary
+
+
+def main(argv=None):
+    try:
+        return run(parse(argv))
+    except (UsageError, demos.DemoError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
