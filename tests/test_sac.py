@@ -1,0 +1,125 @@
+"""SAC pieces, the replay buffer, the expert CLI end to end, and exact resume (CPU, tiny)."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gwil_jax import checkpoint, demos, replay, sac, train_expert
+
+TINY = ["--env", "pendulum_swingup", "--preset", "cpu", "--iterations", "4", "--num-envs", "4",
+        "--episode-length", "20", "--eval-every", "2", "--seed", "3"]
+
+
+def test_replay_ring_buffer_wraps_and_samples_filled_slots():
+    buf = replay.init(5, obs_size=2, action_size=1)
+    batch = lambda v, n: replay.Transition(jnp.full((n, 2), v), jnp.full((n, 1), v), jnp.full(n, v),  # noqa: E731
+                                           jnp.ones(n), jnp.full((n, 2), v), jnp.ones(n))
+    buf = replay.insert(buf, batch(1.0, 3))
+    assert int(buf.size) == 3 and int(buf.position) == 3
+    assert set(np.asarray(replay.sample(buf, jax.random.PRNGKey(0), 64).reward)) == {1.0}
+    buf = replay.insert(buf, batch(2.0, 4))  # wraps: slots 3, 4, 0, 1
+    assert int(buf.size) == 5 and int(buf.position) == 2
+    np.testing.assert_array_equal(buf.data.reward, [2.0, 2.0, 1.0, 2.0, 2.0])
+    with pytest.raises(ValueError, match="cannot insert"):
+        replay.insert(buf, batch(3.0, 6))
+
+
+def test_squashed_gaussian_log_prob():
+    mean, log_std = jnp.array([[0.3, -1.0]]), jnp.array([[-0.5, 0.2]])
+    action, log_prob = sac._squashed_sample(mean, log_std, jax.random.PRNGKey(1))
+    u = jnp.arctanh(action)
+    std = jnp.exp(log_std)
+    ref = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi) - jnp.log(1 - action**2), -1)
+    np.testing.assert_allclose(log_prob, ref, rtol=1e-3)
+    assert float(jnp.max(jnp.abs(action))) < 1.0
+
+
+def test_sac_updates_fit_a_fixed_batch():
+    agent = sac.make_sac(3, 1, sac.SACConfig(hidden=(32, 32), critic_lr=1e-3))
+    state = agent.init(jax.random.PRNGKey(0))
+    k = jax.random.split(jax.random.PRNGKey(1), 3)
+    obs = jax.random.normal(k[0], (64, 3))
+    batch = replay.Transition(obs, jax.random.uniform(k[1], (64, 1), minval=-1, maxval=1), obs[:, 0],
+                              jnp.zeros(64), obs, jnp.ones(64))  # terminal steps: Q must equal reward
+    update = jax.jit(agent.update)
+    state, first = update(state, batch, jax.random.PRNGKey(2))
+    for i in range(200):
+        state, last = update(state, batch, jax.random.PRNGKey(i))
+    assert float(last["sac/critic_loss"]) < 0.1 * float(first["sac/critic_loss"])
+    assert int(state.updates) == 201
+    a = agent.act(state.actor, obs, deterministic=True)
+    assert a.shape == (64, 1) and float(jnp.max(jnp.abs(a))) <= 1.0
+
+
+def _final_actor(run_dir, cfg):
+    trainer = train_expert.compiled(cfg)[0]
+    like = trainer.init(jax.random.PRNGKey(0))
+    return checkpoint.restore_latest(checkpoint.manager(os.path.join(run_dir, "checkpoints")), like)
+
+
+def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
+    whole, parts, demo = str(tmp_path / "whole"), str(tmp_path / "parts"), str(tmp_path / "demo.npz")
+    summary = train_expert.main(TINY + ["--run-dir", whole, "--demo-out", demo])
+    assert summary["iterations"] == 4 and summary["env_steps"] == 16
+
+    d = demos.load(demo)
+    assert d.obs.shape == (20, 3) and d.action.shape == (20, 1) and d.reward.shape == (20,)
+    assert d.meta["env"] == "pendulum_swingup" and d.meta["training_env_steps"] == 16
+    np.testing.assert_allclose(d.meta["return"], d.reward.sum(), rtol=1e-6)
+    assert len(open(os.path.join(whole, "metrics.jsonl")).readlines()) == 2
+
+    # Interrupted after the first iteration (a zero-minute budget), then resumed to the end.
+    train_expert.main(TINY + ["--run-dir", parts, "--minutes", "0", "--no-demo"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["iterations"] == 1
+    train_expert.main(TINY + ["--run-dir", parts, "--resume", "--no-demo"])
+    cfg = train_expert.config_from(train_expert.parse(TINY))
+    a, b = _final_actor(whole, cfg), _final_actor(parts, cfg)
+    assert int(a.iteration) == int(b.iteration) == 4
+    for x, y in zip(jax.tree.leaves(a.agent), jax.tree.leaves(b.agent)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    np.testing.assert_array_equal(np.asarray(a.key), np.asarray(b.key))
+
+
+@pytest.mark.parametrize(
+    "extra,message",
+    [
+        (["--env", "hopper_hop"], "unknown task"),
+        (["--num-envs", "0"], "num_envs must be at least 1"),
+        (["--resume"], "no run to resume"),
+    ],
+)
+def test_expert_cli_bad_input_is_one_line(tmp_path, capsys, extra, message):
+    with pytest.raises(SystemExit) as exit_info:
+        train_expert.main(TINY + ["--run-dir", str(tmp_path / "r")] + extra)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1
+
+
+def test_existing_run_dir_without_resume_is_refused_and_untouched(tmp_path, capsys):
+    run_dir = tmp_path / "r"
+    run_dir.mkdir()
+    (run_dir / "keep.txt").write_text("mine")
+    with pytest.raises(SystemExit):
+        train_expert.main(TINY + ["--run-dir", str(run_dir)])
+    assert "exists" in capsys.readouterr().err
+    assert sorted(os.listdir(run_dir)) == ["keep.txt"]
+
+
+def test_demo_loader_rejects_bad_files(tmp_path):
+    with pytest.raises(demos.DemoError, match="not found"):
+        demos.load(str(tmp_path / "missing.npz"))
+    bad = tmp_path / "nan.npz"
+    np.savez(bad, obs=np.full((3, 2), np.nan), action=np.zeros((3, 1)), reward=np.zeros(3))
+    with pytest.raises(demos.DemoError, match="NaN"):
+        demos.load(str(bad))
+    pkl = tmp_path / "paper.pkl"
+    import pickle
+
+    pickle.dump({"obs": np.ones((4, 3)), "action": np.zeros((4, 1))}, open(pkl, "wb"))
+    d = demos.load(str(pkl))
+    assert d.obs.shape == (4, 3) and np.all(np.isnan(d.reward))
