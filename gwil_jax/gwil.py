@@ -1,0 +1,185 @@
+"""GWIL: SAC on Gromov-Wasserstein pseudo-rewards against one expert demonstration.
+
+One jitted iteration (`make_gwil(cfg, demo).iteration`):
+  1. roll out `num_envs` fresh agent episodes in parallel (`lax.scan` over a vmapped MJX step);
+  2. build each episode's features (state-action, or state only), every `subsample`-th step;
+  3. solve GW against the expert for all episodes at once (`vmap(gw.solve)`), masked where an
+     episode ended early;
+  4. turn couplings into per-step pseudo-rewards (each subsampled step's reward is given to the
+     `subsample` steps it stands for), normalise, add `external_reward_weight` × task reward;
+  5. insert the transitions into the device replay buffer and take the SAC updates.
+The task's true reward is only logged (and used if `external_reward_weight` > 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, Dict, NamedTuple, Tuple
+
+import flax
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from gwil_jax import gw, replay, sac
+from gwil_jax.demos import Demo
+from gwil_jax.replay import Transition
+
+
+@dataclasses.dataclass(frozen=True)
+class GWILConfig:
+    expert_env: str = "pendulum_swingup"
+    agent_env: str = "cartpole_swingup"
+    num_envs: int = 64  # agent episodes per iteration
+    episode_length: int = 1000
+    subsample: int = 4  # GW compares every k-th step of both trajectories
+    state_only: bool = False
+    solver: str = "cg"
+    solver_iters: int = 40
+    sinkhorn_iters: int = 50
+    normalize: str = "batch"  # "batch": z-score over the iteration's valid steps; "none"
+    external_reward_weight: float = 0.0
+    updates_per_iteration: int = 256
+    warmup_iterations: int = 1  # iterations of uniform-random actions before learning
+    replay_capacity: int = 1_000_000
+    num_iterations: int = 100
+    num_eval_envs: int = 8
+    sac: sac.SACConfig = sac.SACConfig()
+
+    def __post_init__(self):
+        if self.solver not in ("cg", "entropic"):
+            raise ValueError(f"solver must be 'cg' or 'entropic', not {self.solver!r}")
+        if self.normalize not in ("batch", "none"):
+            raise ValueError(f"normalize must be 'batch' or 'none', not {self.normalize!r}")
+        for name in ("num_envs", "episode_length", "subsample", "updates_per_iteration", "num_iterations",
+                     "replay_capacity", "num_eval_envs"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.num_envs * self.episode_length > self.replay_capacity:
+            raise ValueError("one iteration's episodes must fit in the replay buffer")
+
+
+@flax.struct.dataclass
+class GWILState:
+    agent: sac.SACState
+    buffer: replay.ReplayBuffer
+    key: jax.Array
+    iteration: jax.Array  # () int32
+    env_steps: jax.Array  # () int32
+
+
+class GWIL(NamedTuple):
+    cfg: GWILConfig
+    env: envs.Task
+    agent: sac.SAC
+    init: Callable[[jax.Array], GWILState]
+    iteration: Callable[[GWILState], Tuple[GWILState, Dict[str, jax.Array]]]
+    evaluate: Callable[[GWILState, jax.Array], Dict[str, jax.Array]]
+    rollout: Callable  # (actor params, key, deterministic, random) -> episode dict
+
+
+def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarray:
+    """(T_E / subsample, d_E) features of the demonstration, checked against the expert task."""
+    if demo.obs.shape[1] != expert.observation_size or demo.action.shape[1] != expert.action_size:
+        raise ValueError(f"the demo has obs/action dims {demo.obs.shape[1]}/{demo.action.shape[1]}, but "
+                         f"{cfg.expert_env} has {expert.observation_size}/{expert.action_size}")
+    feats = np.asarray(expert.features(jnp.asarray(demo.obs), jnp.asarray(demo.action), cfg.state_only))
+    return feats[:: cfg.subsample]
+
+
+def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
+    env = envs.make(cfg.agent_env)
+    expert = envs.make(cfg.expert_env)
+    x_e = jnp.asarray(expert_features(demo, expert, cfg))
+    C_e = gw.pairwise_distances(x_e)
+    agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
+    T, k = cfg.episode_length, cfg.subsample
+    solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
+                                             sinkhorn_iters=cfg.sinkhorn_iters))
+    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, b=b))
+
+    def init(key):
+        k_agent, key = jax.random.split(key)
+        return GWILState(agent.init(k_agent), replay.init(cfg.replay_capacity, env.observation_size, env.action_size),
+                         key, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+
+    def rollout(actor, key, n, deterministic=False, random=False):
+        """n fresh episodes of T steps; leaves (n, T, ...); `alive` marks steps before the end."""
+        k_reset, k_steps = jax.random.split(key)
+        first = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+
+        def one_step(carry, k):
+            state, alive = carry
+            k_pol, k_rand = jax.random.split(k)
+            policy = agent.act(actor, state.obs, k_pol, deterministic=deterministic)
+            action = jnp.where(random, jax.random.uniform(k_rand, policy.shape, minval=-1.0, maxval=1.0), policy)
+            nxt = jax.vmap(env.step)(state, action)
+            out = dict(obs=state.obs, action=action, next_obs=nxt.obs, reward=nxt.reward, done=nxt.done, alive=alive)
+            return (nxt, alive * (1.0 - nxt.done)), out
+
+        _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), jax.random.split(k_steps, T))
+        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep)
+
+    def gw_rewards(ep):
+        """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes."""
+        feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, ::k]
+        mask = ep["alive"][:, ::k] > 0
+        C_a = jax.vmap(gw.pairwise_distances)(feats, mask)
+        b = mask / jnp.maximum(mask.sum(1, keepdims=True), 1)
+        out = solve(C_a, b)
+        r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
+        r = jnp.repeat(r, k, axis=1)[:, :T] / k
+        return r * ep["alive"], out
+
+    def iteration(state: GWILState):
+        key, k_roll, k_learn = jax.random.split(state.key, 3)
+        warm = state.iteration < cfg.warmup_iterations
+        ep = rollout(state.agent.actor, k_roll, cfg.num_envs, random=warm)
+        pseudo, out = gw_rewards(ep)
+        alive = ep["alive"]
+        if cfg.normalize == "batch":
+            n_valid = jnp.maximum(alive.sum(), 1.0)
+            mean = jnp.sum(pseudo * alive) / n_valid
+            std = jnp.sqrt(jnp.sum(((pseudo - mean) * alive) ** 2) / n_valid)
+            reward = (pseudo - mean) / jnp.maximum(std, 1e-8) * alive
+        else:
+            reward = pseudo
+        reward = reward + cfg.external_reward_weight * ep["reward"]
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        batch = Transition(flat(ep["obs"]), flat(ep["action"]), flat(reward), flat(1.0 - ep["done"]),
+                           flat(ep["next_obs"]), flat(alive))
+        buffer = replay.insert(state.buffer, batch)
+
+        def learn(agent_state, key):
+            def one_update(s, kk):
+                k_sample, k_update = jax.random.split(kk)
+                return agent.update(s, replay.sample(buffer, k_sample, cfg.sac.batch_size), k_update)
+
+            agent_state, m = jax.lax.scan(one_update, agent_state, jax.random.split(key, cfg.updates_per_iteration))
+            return agent_state, jax.tree.map(jnp.mean, m)
+
+        def skip(agent_state, key):
+            _, shapes = jax.eval_shape(learn, agent_state, key)
+            return agent_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+        agent_state, sac_metrics = jax.lax.cond(warm, skip, learn, state.agent, k_learn)
+        steps = state.env_steps + jnp.sum(alive).astype(jnp.int32)
+        metrics = {
+            "gw2": out.cost.mean(),
+            "pseudo_return": pseudo.sum(1).mean(),
+            "true_return": (ep["reward"] * alive).sum(1).mean(),
+            "episode_length": alive.sum(1).mean(),
+            "gw_marginal_error": out.marginal_error.max(),
+            **sac_metrics,
+        }
+        return GWILState(agent_state, buffer, key, state.iteration + 1, steps), metrics
+
+    def evaluate(state: GWILState, key):
+        """Deterministic policy: true return (never trained on) and GW² to the expert."""
+        ep = rollout(state.agent.actor, key, cfg.num_eval_envs, deterministic=True)
+        _, out = gw_rewards(ep)
+        return {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(), "eval/gw2": out.cost.mean(),
+                "eval/episode_length": ep["alive"].sum(1).mean()}
+
+    return GWIL(cfg, env, agent, init, iteration, evaluate, rollout)

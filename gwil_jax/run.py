@@ -1,0 +1,227 @@
+"""The main job: GWIL end to end — an agent in one domain imitates one expert demo from another.
+
+    python -m gwil_jax.run --pair pendulum_cartpole          # preset by device (cpu/gpu)
+    python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected
+    python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
+
+Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
+events, learning-curve plots and orbax checkpoints. `--seeds K` trains K agents at once
+(vmapped over the seed axis).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+
+import jax
+import numpy as np
+
+import envs
+from gwil_jax import checkpoint, demos, sac
+from gwil_jax.gwil import GWILConfig, make_gwil
+
+PAIRS = {
+    "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
+    "maze_reflected": ("point_mass_maze", "point_mass_maze_reflected"),
+    "cheetah_walker": ("cheetah_run", "walker_walk"),
+}
+PRESETS = {
+    # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
+    "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=30, num_eval_envs=4,
+                replay_capacity=200_000, sac=sac.SACConfig(batch_size=256)),
+    "gpu": dict(num_envs=256, subsample=4, updates_per_iteration=1024, num_iterations=200, num_eval_envs=16,
+                replay_capacity=2_000_000, sac=sac.SACConfig(batch_size=1024)),
+}
+
+
+class UsageError(Exception):
+    pass
+
+
+def parse(argv):
+    p = argparse.ArgumentParser(prog="python -m gwil_jax.run", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pair", help=f"one of {', '.join(PAIRS)}")
+    p.add_argument("--expert-env", help="expert task (instead of --pair)")
+    p.add_argument("--agent-env", help="agent task (instead of --pair)")
+    p.add_argument("--demo", help="expert demo: our .npz or the paper code's pickle; "
+                                  "default experiments/demos/<expert-env>.npz")
+    p.add_argument("--preset", choices=sorted(PRESETS), help="default: gpu if a GPU is present, else cpu")
+    p.add_argument("--iterations", type=int)
+    p.add_argument("--num-envs", type=int, help="agent episodes per iteration")
+    p.add_argument("--episode-length", type=int)
+    p.add_argument("--subsample", type=int, help="GW on every k-th step")
+    p.add_argument("--updates-per-iteration", type=int)
+    p.add_argument("--solver", choices=["cg", "entropic"])
+    p.add_argument("--state-only", action="store_true", help="compare states only (default: state-action)")
+    p.add_argument("--normalize", choices=["batch", "none"])
+    p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
+    p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-every", type=int, default=5)
+    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
+    p.add_argument("--resume", action="store_true")
+    return p.parse_args(argv)
+
+
+def config_from(args) -> GWILConfig:
+    if args.pair is not None:
+        if args.pair not in PAIRS:
+            raise UsageError(f"unknown pair {args.pair!r}; known pairs: {', '.join(PAIRS)}")
+        expert_env, agent_env = PAIRS[args.pair]
+    elif args.expert_env and args.agent_env:
+        expert_env, agent_env = args.expert_env, args.agent_env
+    else:
+        raise UsageError("pass --pair, or both --expert-env and --agent-env")
+    for name in (expert_env, agent_env):
+        if name not in envs.names():
+            raise UsageError(f"unknown task {name!r}; known tasks: {', '.join(envs.names())}")
+    if args.seeds < 1:
+        raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
+    preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
+    kw = dict(PRESETS[preset], expert_env=expert_env, agent_env=agent_env, state_only=args.state_only)
+    for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
+                        ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
+                        ("solver", "solver"), ("normalize", "normalize"),
+                        ("external_reward_weight", "external_reward_weight")):
+        if getattr(args, flag) is not None:
+            kw[field] = getattr(args, flag)
+    try:
+        return GWILConfig(**kw)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+@functools.lru_cache(maxsize=4)
+def compiled(cfg: GWILConfig, demo_path: str, seeds: int):
+    demo = demos.load(demo_path)
+    try:
+        g = make_gwil(cfg, demo)
+    except ValueError as e:
+        raise UsageError(f"{demo_path}: {e}") from None
+    return g, jax.jit(jax.vmap(g.init)), jax.jit(jax.vmap(g.iteration)), jax.jit(jax.vmap(g.evaluate))
+
+
+def _plot(rows, run_dir):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib is not installed: no plots (pip install matplotlib)", file=sys.stderr)
+        return
+    evals = [r for r in rows if "eval/true_return" in r]
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    for col, x in enumerate(("env_steps", "seconds")):
+        axes[0, col].plot([r[x] for r in rows], [r["gw2"] for r in rows])
+        axes[0, col].set(xlabel=x, ylabel="GW² (training episodes)", yscale="log")
+        axes[1, col].plot([r[x] for r in evals], [r["eval/true_return"] for r in evals], marker="o")
+        axes[1, col].set(xlabel=x, ylabel="true return (deterministic)")
+    fig.tight_layout()
+    fig.savefig(os.path.join(run_dir, "curves.png"), dpi=100)
+    plt.close(fig)
+
+
+def run(args) -> dict:
+    cfg = config_from(args)
+    demo_path = args.demo or os.path.join("experiments", "demos", f"{cfg.expert_env}.npz")
+    pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
+    run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
+    config_path = os.path.join(run_dir, "config.json")
+    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
+    cfg_json = json.dumps(record, sort_keys=True, default=str)
+    if args.resume:
+        if not os.path.isfile(config_path):
+            raise UsageError(f"--resume: no run to resume in {run_dir}")
+        if json.dumps(json.load(open(config_path)), sort_keys=True) != cfg_json:
+            raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+    elif os.path.exists(run_dir):
+        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+    g, init, iteration, evaluate = compiled(cfg, demo_path, args.seeds)  # validates the demo first
+    os.makedirs(run_dir, exist_ok=True)
+    with open(config_path, "w") as f:
+        f.write(cfg_json)
+
+    from tqdm import tqdm
+
+    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
+    state = init(keys)
+    mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    if args.resume:
+        state = checkpoint.restore_latest(mgr, state) or state
+    log_path = os.path.join(run_dir, "metrics.jsonl")
+    rows = [json.loads(line) for line in open(log_path)] if args.resume and os.path.exists(log_path) else []
+    try:
+        from tensorboardX import SummaryWriter
+
+        writer = SummaryWriter(os.path.join(run_dir, "tensorboard"))
+    except ImportError:
+        writer = None
+    t0 = time.time() - (rows[-1]["seconds"] if rows else 0.0)
+    start = int(np.asarray(state.iteration)[0])
+    bar = tqdm(range(start, cfg.num_iterations), initial=start, total=cfg.num_iterations, desc=pair,
+               file=sys.stderr, disable=None)
+    log = open(log_path, "a")
+    eval_key = jax.random.PRNGKey(args.seed + 1)
+    for i in bar:
+        t_iter = time.time()
+        state, metrics = iteration(state)
+        metrics = jax.device_get(metrics)
+        done = i + 1
+        row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
+               "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
+               **{k: float(np.mean(v)) for k, v in metrics.items()}}
+        if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1:
+            ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)))
+            row.update({k: float(np.mean(v)) for k, v in ev.items()})
+            row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
+        rows.append(row)
+        log.write(json.dumps(row) + "\n"), log.flush()
+        if writer is not None:
+            for k, v in row.items():
+                if isinstance(v, float):
+                    writer.add_scalar(k, v, row["env_steps"])
+        bar.set_postfix(gw2=f"{row['gw2']:.4f}", true=f"{row.get('eval/true_return', float('nan')):.1f}",
+                        sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
+        if done % args.checkpoint_every == 0 or done == cfg.num_iterations:
+            checkpoint.save(mgr, done, state)
+    bar.close()
+    log.close()
+    if writer is not None:
+        writer.close()
+    if rows:
+        keys_ = sorted({k for r in rows for k in r if not isinstance(r[k], list)})
+        with open(os.path.join(run_dir, "metrics.csv"), "w", newline="") as f:
+            w = csv.DictWriter(f, keys_)
+            w.writeheader()
+            w.writerows([{k: r.get(k, "") for k in keys_} for r in rows])
+        _plot(rows, run_dir)
+    evals = [r for r in rows if "eval/gw2" in r]
+    summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
+               "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
+               "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
+               "last_true_return": evals[-1]["eval/true_return"] if evals else None,
+               "seconds": rows[-1]["seconds"] if rows else 0.0}
+    print(json.dumps(summary))
+    return summary
+
+
+def main(argv=None):
+    try:
+        return run(parse(argv))
+    except (UsageError, demos.DemoError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+
+if __name__ == "__main__":
+    main()
