@@ -5,7 +5,7 @@
     python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
-events, learning-curve plots and orbax checkpoints. `--seeds K` trains K agents at once
+events, learning-curve plots, orbax checkpoints and policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once
 (vmapped over the seed axis).
 """
 
@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 import envs
-from gwil_jax import checkpoint, demos, sac
+from gwil_jax import checkpoint, demos, policy, sac
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 PAIRS = {
@@ -34,7 +34,7 @@ PAIRS = {
 }
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
-    "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=30, num_eval_envs=4,
+    "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=80, num_eval_envs=4,
                 replay_capacity=200_000, sac=sac.SACConfig(batch_size=256)),
     "gpu": dict(num_envs=256, subsample=4, updates_per_iteration=1024, num_iterations=200, num_eval_envs=16,
                 replay_capacity=2_000_000, sac=sac.SACConfig(batch_size=1024)),
@@ -194,6 +194,7 @@ def run(args) -> dict:
                         sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
         if done % args.checkpoint_every == 0 or done == cfg.num_iterations:
             checkpoint.save(mgr, done, state)
+            policy.save(run_dir, state.agent.actor)
     bar.close()
     log.close()
     if writer is not None:

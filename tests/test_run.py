@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from gwil_jax import demos, run
+from gwil_jax import demos, evaluate, policy, run
 
 PENDULUM_DEMO = os.path.join(os.path.dirname(__file__), "..", "experiments", "demos", "pendulum_swingup.npz")
 
@@ -33,7 +33,8 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     run_dir = tmp_path / "run"
     summary = run.main(tiny(demo_path, run_dir, "--iterations", "2"))
     assert summary["iterations"] == 2 and summary["env_steps"] == 2 * 2 * 4 * 60
-    for name in ("config.json", "metrics.jsonl", "metrics.csv", "curves.png", "tensorboard", "checkpoints"):
+    for name in ("config.json", "metrics.jsonl", "metrics.csv", "curves.png", "tensorboard", "checkpoints",
+                 "policy.msgpack"):
         assert os.path.exists(run_dir / name), name
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert all(np.isfinite(r["gw2"]) and r["gw2"] > 0 for r in rows)
@@ -41,7 +42,18 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     # pseudo-return is -GW² of the training episodes (summed rewards, subsample-averaged).
     assert rows[-1]["pseudo_return"] < 0
 
-    # A different config cannot resume this run; the same one continues from iteration 2.
+    # The learned policy as a plain NumPy function, run in our task and in dm_control's.
+    act = policy.load(str(run_dir), seed=1)
+    action = act(np.zeros(5))
+    assert action.shape == (1,) and np.all(np.abs(action) <= 1)
+    for sim in ("mjx", "dm_control"):
+        evaluate.main([str(run_dir), "--sim", sim, "--episodes", "1", "--seed", "1"])
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert out["env"] == "cartpole_swingup" and 0.0 <= out["mean"] <= 1000.0
+    with pytest.raises(ValueError, match="out of range"):
+        policy.load(str(run_dir), seed=2)
+
+    # A different config cannot resume this run.
     with pytest.raises(SystemExit):
         run.main(tiny(demo_path, run_dir, "--resume"))
     assert "another config" in capsys.readouterr().err

@@ -1,0 +1,101 @@
+"""Our SAC trainer vs `brax.training.agents.sac.train` on the same task and settings.
+
+Same task, number of envs, batch size and update-to-data ratio (one env step of every env,
+then `--updates` gradient steps). Prints env steps/s and gradient updates/s side by side, with
+the ratio ours / brax, and writes JSON.
+
+    python benchmarks/sac_throughput.py --env cartpole_swingup --num-envs 256 --updates 32 --batch 1024
+    python benchmarks/sac_throughput.py --env pendulum_swingup --num-envs 8 --updates 2 --batch 64 --iterations 20  # CPU
+
+brax 0.14.2's training code calls `jax.device_put_replicated`, which current jax removed; a
+shim below (benchmark only) restores it for one device.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+
+import envs
+from gwil_jax import sac, train
+
+
+def _shim_device_put_replicated():
+    if hasattr(jax, "device_put_replicated"):
+        return
+
+    def device_put_replicated(x, devices):
+        stacked = jax.tree.map(lambda a: jnp.stack([a] * len(devices)), x)
+        return jax.device_put(stacked, devices[0]) if len(devices) == 1 else stacked
+
+    jax.device_put_replicated = device_put_replicated
+
+
+def ours(args):
+    cfg = train.TrainConfig(env=args.env, num_envs=args.num_envs, unroll_length=1, updates_per_iteration=args.updates,
+                            num_iterations=args.iterations, warmup_steps=0, replay_capacity=args.replay,
+                            sac=sac.SACConfig(batch_size=args.batch))
+    trainer = train.make_trainer(cfg)
+    iteration = jax.jit(trainer.iteration, donate_argnums=0)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    for _ in range(2):  # compile, and fill enough of the buffer to sample from
+        state, m = iteration(state)
+    jax.block_until_ready(m)
+    start = time.perf_counter()
+    for _ in range(args.iterations):
+        state, m = iteration(state)
+    jax.block_until_ready(m)
+    sec = time.perf_counter() - start
+    return dict(env_steps_per_s=args.iterations * args.num_envs / sec, updates_per_s=args.iterations * args.updates / sec)
+
+
+def brax_sac(args):
+    _shim_device_put_replicated()
+    from brax.training.agents.sac import train as brax_train
+
+    env = envs.make(args.env)
+    times, steps = [], []
+
+    def progress(num_steps, metrics):
+        times.append(time.perf_counter()), steps.append(num_steps)
+
+    total = args.num_envs * args.iterations * 2
+    brax_train.train(env, num_timesteps=total, episode_length=env.episode_length, num_envs=args.num_envs,
+                     batch_size=args.batch, grad_updates_per_step=args.updates, num_evals=3, num_eval_envs=1,
+                     min_replay_size=args.batch, max_replay_size=args.replay, learning_rate=3e-4,
+                     discounting=0.99, progress_fn=progress, seed=0)
+    # Between the 2nd and 3rd progress calls: compiled training only (plus one tiny eval).
+    sec, n = times[2] - times[1], steps[2] - steps[1]
+    return dict(env_steps_per_s=n / sec, updates_per_s=n / args.num_envs * args.updates / sec)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="cartpole_swingup", choices=envs.names())
+    p.add_argument("--num-envs", type=int, default=256)
+    p.add_argument("--updates", type=int, default=32, help="gradient steps per env step of all envs")
+    p.add_argument("--batch", type=int, default=1024)
+    p.add_argument("--iterations", type=int, default=200)
+    p.add_argument("--replay", type=int, default=1_000_000)
+    p.add_argument("--out", default="benchmarks/results/sac_throughput.json")
+    args = p.parse_args(argv)
+    rows = {"gwil_jax": ours(args), "brax": brax_sac(args)}
+    device = jax.devices()[0].device_kind
+    print(f"device: {device}; {args.env}, {args.num_envs} envs, batch {args.batch}, {args.updates} updates/step")
+    print("| trainer | env steps/s | updates/s |\n|---|---|---|")
+    for name, r in rows.items():
+        print(f"| {name} | {r['env_steps_per_s']:.0f} | {r['updates_per_s']:.0f} |")
+    ratio = rows["gwil_jax"]["env_steps_per_s"] / rows["brax"]["env_steps_per_s"]
+    print(f"ratio ours / brax: {ratio:.2f}")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(dict(device=device, args=vars(args), rows=rows, ratio=ratio), f, indent=1)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,80 @@
+"""Run a learned policy on the agent task's true reward, in our MJX task or in dm_control's.
+
+    python -m gwil_jax.evaluate runs/pendulum_cartpole-… [--sim dm_control] [--episodes 5] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import envs
+from gwil_jax import policy as policy_lib
+
+DM_CONTROL = {
+    "pendulum_swingup": ("pendulum", "swingup"),
+    "cartpole_swingup": ("cartpole", "swingup"),
+    "cartpole_swingup_sparse": ("cartpole", "swingup_sparse"),
+    "cheetah_run": ("cheetah", "run"),
+    "walker_walk": ("walker", "walk"),
+    "walker_run": ("walker", "run"),
+}
+
+
+def mjx_returns(act, name, episodes, seed):
+    env = envs.make(name)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    out = []
+    for ep in range(episodes):
+        state, total = reset(jax.random.PRNGKey(seed + ep)), 0.0
+        for _ in range(env.episode_length):
+            state = step(state, jnp.asarray(act(np.asarray(state.obs))))
+            total += float(state.reward)
+            if float(state.done):
+                break
+        out.append(total)
+    return out
+
+
+def dm_control_returns(act, name, episodes, seed):
+    if name not in DM_CONTROL:
+        raise ValueError(f"{name} has no dm_control original (ours: the maze); use --sim mjx")
+    from dm_control import suite
+
+    env = suite.load(*DM_CONTROL[name], task_kwargs={"random": seed})
+    out = []
+    for _ in range(episodes):
+        ts, total = env.reset(), 0.0
+        while not ts.last():
+            obs = np.concatenate([np.ravel(v) for v in ts.observation.values()])
+            ts = env.step(act(obs))
+            total += ts.reward
+        out.append(total)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m gwil_jax.evaluate", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run_dir")
+    p.add_argument("--sim", choices=["mjx", "dm_control"], default="mjx")
+    p.add_argument("--episodes", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0, help="which of the run's seeds")
+    args = p.parse_args(argv)
+    try:
+        act = policy_lib.load(args.run_dir, args.seed)
+        runner = mjx_returns if args.sim == "mjx" else dm_control_returns
+        returns = runner(act, act.env_name, args.episodes, args.seed)
+    except (FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+    print(json.dumps({"env": act.env_name, "sim": args.sim, "returns": returns, "mean": float(np.mean(returns))}))
+
+
+if __name__ == "__main__":
+    main()

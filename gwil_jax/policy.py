@@ -1,0 +1,53 @@
+"""A learned policy as a plain function: NumPy observation in, NumPy action out.
+
+    act = gwil_jax.policy.load("runs/pendulum_cartpole-…")     # seed 0 of the run
+    action = act(obs)                                           # (d_obs,) or (n, d_obs) → [-1, 1]
+
+`gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from typing import Callable
+
+import flax.serialization
+import jax
+import numpy as np
+
+import envs
+from gwil_jax import sac
+
+POLICY_FILE = "policy.msgpack"
+
+
+def save(run_dir: str, actor_params) -> None:
+    """Write the (seed-stacked) actor parameters atomically."""
+    tmp = os.path.join(run_dir, POLICY_FILE + ".tmp")
+    with open(tmp, "wb") as f:
+        f.write(flax.serialization.to_bytes(jax.device_get(actor_params)))
+    os.replace(tmp, os.path.join(run_dir, POLICY_FILE))
+
+
+def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+    """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`."""
+    config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
+    for path in (config_path, policy_path):
+        if not os.path.isfile(path):
+            raise FileNotFoundError(f"{path} not found: is {run_dir} a gwil_jax.run directory?")
+    cfg = json.load(open(config_path))
+    if not 0 <= seed < cfg["seeds"]:
+        raise ValueError(f"seed {seed} out of range: the run trained {cfg['seeds']} seeds")
+    env = envs.make(cfg["agent_env"])
+    agent = sac.make_sac(env.observation_size, env.action_size, sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
+    template = jax.vmap(lambda k: agent.init(k).actor)(jax.random.split(jax.random.PRNGKey(0), cfg["seeds"]))
+    params = flax.serialization.from_bytes(template, open(policy_path, "rb").read())
+    params = jax.tree.map(lambda x: x[seed], params)
+    act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        return np.asarray(act(np.asarray(obs, np.float32)))
+
+    policy.env_name = cfg["agent_env"]
+    return policy
