@@ -191,6 +191,11 @@ class Task(PipelineEnv):
     def next_info(self, data, info: Dict) -> Dict[str, jax.Array]:
         return {}
 
+    @property
+    def observation_size(self) -> int:
+        # brax's version runs an eager reset (cheetah's takes 200 physics steps): trace it instead.
+        return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
     # -- what GWIL compares ----------------------------------------------------------------
     def features(self, obs: jax.Array, action: jax.Array, state_only: bool = False) -> jax.Array:
         """The vectors whose distances GW compares: (..., obs + action) or (..., obs)."""

@@ -25,11 +25,11 @@ DMC = {
 # MJX in float32 vs MuJoCo in float64. The FAST settings (4 solver / 8 line-search iterations,
 # floor-only contacts) cost the walker its trajectory after ~20 contact-rich steps (error 0.04
 # at step 25, ~1 at step 50 from a random fall), so for it only the first 10 steps are held
-# to the state tolerance; its 50-step reward sum stayed within 2 %.
+# to the state tolerance; its 50-step reward sum stayed within 2 %. Cheetah as shipped measured
+# the same as FAST here (qpos error 2.5e-7 vs 5.5e-7 at step 50), so only FAST (its default) runs.
 ROLLOUTS = [
     ("pendulum_swingup", None, 50, 1e-5, 0.02),
     ("cartpole_swingup", None, 50, 1e-5, 0.02),
-    ("cheetah_run", envs.AS_SHIPPED, 50, 1e-5, 0.02),
     ("cheetah_run", envs.FAST, 50, 1e-5, 0.02),
     ("walker_walk", envs.AS_SHIPPED, 50, 5e-3, 0.02),
     ("walker_walk", envs.FAST, 10, 1e-4, 0.03),
@@ -93,12 +93,13 @@ def mazes():
     return envs.make("point_mass_maze"), envs.make("point_mass_maze_reflected")
 
 
+@functools.partial(jax.jit, static_argnums=())
 def _steer(obs, waypoints):
     """A scripted controller along the corridor: head for the next waypoint."""
     pos = obs[2:4]
-    progress = maze.corridor_progress(pos, waypoints)
-    lengths = np.linalg.norm(np.diff(np.asarray(waypoints), axis=0), axis=1)
-    k = min(int(np.searchsorted(np.cumsum(lengths) / lengths.sum(), float(progress) + 1e-3)), len(lengths) - 1)
+    lengths = jnp.linalg.norm(jnp.diff(waypoints, axis=0), axis=1)
+    fractions = jnp.cumsum(lengths) / lengths.sum()
+    k = jnp.minimum(jnp.searchsorted(fractions, maze.corridor_progress(pos, waypoints) + 1e-3), len(lengths) - 1)
     return jnp.clip(10.0 * (waypoints[k + 1] - pos) - 2.0 * obs[:2], -1.0, 1.0)
 
 
@@ -144,8 +145,8 @@ def test_vmap_step_equals_single_steps_and_auto_reset():
     step = jax.jit(wrapped.step)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (5, 4, 1), minval=-1, maxval=1)
 
-    single_step = jax.jit(env.step)
-    singles = [env.reset(k) for k in keys]
+    single_step, single_reset = jax.jit(env.step), jax.jit(env.reset)
+    singles = [single_reset(k) for k in keys]
     first_obs = state.obs
     for t in range(5):
         state = step(state, actions[t])
