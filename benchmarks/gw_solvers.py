@@ -127,7 +127,7 @@ def main(argv=None):
                 print(f"T={r['T']:5d} B={r['B']:4d} {r['solver']:22s} {r['seconds']*1e3:10.1f} ms "
                       f"{r['solves_per_s']:9.1f} solves/s  GW²/POT {r['ratio_to_pot']:.3f}", flush=True)
 
-    header = f"| T | B | solver | ms / batch | solves/s | median GW² / POT CG |"
+    header = "| T | B | solver | ms / batch | solves/s | median GW² / POT CG |"
     print("\n" + header + "\n|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['T']} | {r['B']} | {r['solver']} | {r['seconds']*1e3:.1f} | {r['solves_per_s']:.1f} | {r['ratio_to_pot']:.3f} |")

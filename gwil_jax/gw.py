@@ -208,7 +208,6 @@ def solve(
     eps_init = eps_final if not cg else jnp.asarray(5e-3 if epsilon_init is None else epsilon_init, jnp.float32)
 
     C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
-    n, m = C_e.shape[0], C_a.shape[0]
     const = _const_term(C_e, C_a, a, b)
     log_a = jnp.where(a > 0, jnp.log(jnp.where(a > 0, a, 1.0)), -jnp.inf)
     log_b = jnp.where(b > 0, jnp.log(jnp.where(b > 0, b, 1.0)), -jnp.inf)
