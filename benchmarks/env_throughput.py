@@ -23,14 +23,6 @@ import jax
 
 import envs
 
-DMC_NAMES = {
-    "pendulum_swingup": ("pendulum", "swingup"),
-    "cartpole_swingup": ("cartpole", "swingup"),
-    "cartpole_swingup_sparse": ("cartpole", "swingup_sparse"),
-    "cheetah_run": ("cheetah", "run"),
-    "walker_walk": ("walker", "walk"),
-    "walker_run": ("walker", "run"),
-}
 
 
 def mjx_steps_per_s(env, batch, steps, repeats, key):
@@ -66,7 +58,7 @@ def dm_control_steps_per_s(name, steps=2000):
         return None
     import numpy as np
 
-    env = suite.load(*DMC_NAMES[name], task_kwargs={"random": 0})
+    env = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": 0})
     spec = env.action_spec()
     rng = np.random.default_rng(0)
     env.reset()
@@ -93,13 +85,13 @@ def main(argv=None):
         parser.error(f"unknown tasks {unknown}; known: {envs.names()}")
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    dmc = {t: dm_control_steps_per_s(t) for t in tasks if t in DMC_NAMES}
+    dmc = {t: dm_control_steps_per_s(t) for t in tasks if t in envs.DM_CONTROL_NAMES}
     device = jax.devices()[0].device_kind
     rows = []
     if not args.dm_control_only:
         print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}, settings={args.settings}")
         for task in tasks:
-            kwargs = {"settings": envs.AS_SHIPPED} if args.settings == "shipped" and task in DMC_NAMES else {}
+            kwargs = {"settings": envs.AS_SHIPPED} if args.settings == "shipped" and task in envs.DM_CONTROL_NAMES else {}
             env = envs.make(task, **kwargs)
             for batch in [int(b) for b in args.batches.split(",")]:
                 sps = mjx_steps_per_s(env, batch, args.steps, args.repeats, jax.random.PRNGKey(0))

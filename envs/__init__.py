@@ -10,7 +10,7 @@ A new task: one file per family defining a `base.Task` subclass, one line in `_R
 from __future__ import annotations
 
 import functools
-from typing import Callable, Dict, List
+from typing import Callable, Dict, List, Tuple
 
 from envs import base
 from envs.base import AS_SHIPPED, FAST, MJXSettings, Task
@@ -32,6 +32,17 @@ _REGISTRY: Dict[str, Callable[..., Task]] = {
 }
 
 
+# Our task → dm_control's (domain, task): the reference each DMC task is tested against.
+DM_CONTROL_NAMES: Dict[str, Tuple[str, str]] = {
+    "pendulum_swingup": ("pendulum", "swingup"),
+    "cartpole_swingup": ("cartpole", "swingup"),
+    "cartpole_swingup_sparse": ("cartpole", "swingup_sparse"),
+    "cheetah_run": ("cheetah", "run"),
+    "walker_walk": ("walker", "walk"),
+    "walker_run": ("walker", "run"),
+}
+
+
 def names() -> List[str]:
     return sorted(_REGISTRY)
 
@@ -43,4 +54,4 @@ def make(name: str, **kwargs) -> Task:
     return _REGISTRY[name](**kwargs)
 
 
-__all__ = ["AS_SHIPPED", "FAST", "MJXSettings", "Task", "base", "make", "names"]
+__all__ = ["AS_SHIPPED", "DM_CONTROL_NAMES", "FAST", "MJXSettings", "Task", "base", "make", "names"]

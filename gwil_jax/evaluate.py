@@ -16,14 +16,6 @@ import numpy as np
 import envs
 from gwil_jax import policy as policy_lib
 
-DM_CONTROL = {
-    "pendulum_swingup": ("pendulum", "swingup"),
-    "cartpole_swingup": ("cartpole", "swingup"),
-    "cartpole_swingup_sparse": ("cartpole", "swingup_sparse"),
-    "cheetah_run": ("cheetah", "run"),
-    "walker_walk": ("walker", "walk"),
-    "walker_run": ("walker", "run"),
-}
 
 
 def mjx_returns(act, name, episodes, seed):
@@ -42,11 +34,11 @@ def mjx_returns(act, name, episodes, seed):
 
 
 def dm_control_returns(act, name, episodes, seed):
-    if name not in DM_CONTROL:
+    if name not in envs.DM_CONTROL_NAMES:
         raise ValueError(f"{name} has no dm_control original (ours: the maze); use --sim mjx")
     from dm_control import suite
 
-    env = suite.load(*DM_CONTROL[name], task_kwargs={"random": seed})
+    env = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": seed})
     out = []
     for _ in range(episodes):
         ts, total = env.reset(), 0.0

@@ -25,6 +25,7 @@ import envs
 from gwil_jax import gw, replay, sac
 from gwil_jax.demos import Demo
 from gwil_jax.replay import Transition
+from gwil_jax.train import sac_updates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,19 +152,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
                            flat(ep["next_obs"]), flat(alive))
         buffer = replay.insert(state.buffer, batch)
 
-        def learn(agent_state, key):
-            def one_update(s, kk):
-                k_sample, k_update = jax.random.split(kk)
-                return agent.update(s, replay.sample(buffer, k_sample, cfg.sac.batch_size), k_update)
-
-            agent_state, m = jax.lax.scan(one_update, agent_state, jax.random.split(key, cfg.updates_per_iteration))
-            return agent_state, jax.tree.map(jnp.mean, m)
-
-        def skip(agent_state, key):
-            _, shapes = jax.eval_shape(learn, agent_state, key)
-            return agent_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
-        agent_state, sac_metrics = jax.lax.cond(warm, skip, learn, state.agent, k_learn)
+        agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
+                                               cfg.sac.batch_size, enabled=~warm)
         steps = state.env_steps + jnp.sum(alive).astype(jnp.int32)
         metrics = {
             "gw2": out.cost.mean(),

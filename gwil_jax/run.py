@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 import envs
-from gwil_jax import checkpoint, demos, policy, sac
+from gwil_jax import checkpoint, cli, demos, policy, sac
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 PAIRS = {
@@ -39,10 +39,6 @@ PRESETS = {
     "gpu": dict(num_envs=256, subsample=4, updates_per_iteration=1024, num_iterations=200, num_eval_envs=16,
                 replay_capacity=2_000_000, sac=sac.SACConfig(batch_size=1024)),
 }
-
-
-class UsageError(Exception):
-    pass
 
 
 def parse(argv):
@@ -75,17 +71,17 @@ def parse(argv):
 def config_from(args) -> GWILConfig:
     if args.pair is not None:
         if args.pair not in PAIRS:
-            raise UsageError(f"unknown pair {args.pair!r}; known pairs: {', '.join(PAIRS)}")
+            raise cli.UsageError(f"unknown pair {args.pair!r}; known pairs: {', '.join(PAIRS)}")
         expert_env, agent_env = PAIRS[args.pair]
     elif args.expert_env and args.agent_env:
         expert_env, agent_env = args.expert_env, args.agent_env
     else:
-        raise UsageError("pass --pair, or both --expert-env and --agent-env")
+        raise cli.UsageError("pass --pair, or both --expert-env and --agent-env")
     for name in (expert_env, agent_env):
         if name not in envs.names():
-            raise UsageError(f"unknown task {name!r}; known tasks: {', '.join(envs.names())}")
+            raise cli.UsageError(f"unknown task {name!r}; known tasks: {', '.join(envs.names())}")
     if args.seeds < 1:
-        raise UsageError(f"--seeds must be at least 1, got {args.seeds}")
+        raise cli.UsageError(f"--seeds must be at least 1, got {args.seeds}")
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     kw = dict(PRESETS[preset], expert_env=expert_env, agent_env=agent_env, state_only=args.state_only)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
@@ -97,7 +93,7 @@ def config_from(args) -> GWILConfig:
     try:
         return GWILConfig(**kw)
     except ValueError as e:
-        raise UsageError(str(e)) from None
+        raise cli.UsageError(str(e)) from None
 
 
 @functools.lru_cache(maxsize=4)
@@ -106,7 +102,7 @@ def compiled(cfg: GWILConfig, demo_path: str, seeds: int):
     try:
         g = make_gwil(cfg, demo)
     except ValueError as e:
-        raise UsageError(f"{demo_path}: {e}") from None
+        raise cli.UsageError(f"{demo_path}: {e}") from None
     return g, jax.jit(jax.vmap(g.init)), jax.jit(jax.vmap(g.iteration)), jax.jit(jax.vmap(g.evaluate))
 
 
@@ -136,20 +132,11 @@ def run(args) -> dict:
     demo_path = args.demo or os.path.join("experiments", "demos", f"{cfg.expert_env}.npz")
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
     run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
-    config_path = os.path.join(run_dir, "config.json")
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
-    if args.resume:
-        if not os.path.isfile(config_path):
-            raise UsageError(f"--resume: no run to resume in {run_dir}")
-        if json.dumps(json.load(open(config_path)), sort_keys=True) != cfg_json:
-            raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
-    elif os.path.exists(run_dir):
-        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+    cli.check_run_dir(run_dir, cfg_json, args.resume)
     g, init, iteration, evaluate = compiled(cfg, demo_path, args.seeds)  # validates the demo first
-    os.makedirs(run_dir, exist_ok=True)
-    with open(config_path, "w") as f:
-        f.write(cfg_json)
+    cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm
 
@@ -216,12 +203,7 @@ def run(args) -> dict:
     return summary
 
 
-def main(argv=None):
-    try:
-        return run(parse(argv))
-    except (UsageError, demos.DemoError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+main = cli.main(lambda argv: run(parse(argv)), errors=(demos.DemoError,))
 
 
 if __name__ == "__main__":

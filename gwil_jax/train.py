@@ -73,6 +73,26 @@ class Trainer(NamedTuple):
     record: Callable[[TrainState, jax.Array], Dict[str, jax.Array]]
 
 
+def sac_updates(agent: sac.SAC, agent_state: sac.SACState, buffer: replay.ReplayBuffer, key: jax.Array,
+                num_updates: int, batch_size: int, enabled: jax.Array):
+    """`num_updates` SAC steps on uniform replay samples (one `lax.scan`), or none where
+    `enabled` is False. Returns the agent state and the mean metrics (zeros when skipped)."""
+
+    def learn(agent_state, buffer, key):
+        def one_update(s, k):
+            k_sample, k_update = jax.random.split(k)
+            return agent.update(s, replay.sample(buffer, k_sample, batch_size), k_update)
+
+        agent_state, metrics = jax.lax.scan(one_update, agent_state, jax.random.split(key, num_updates))
+        return agent_state, jax.tree.map(jnp.mean, metrics)
+
+    def skip(agent_state, buffer, key):
+        _, shapes = jax.eval_shape(learn, agent_state, buffer, key)
+        return agent_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
+
+    return jax.lax.cond(enabled, learn, skip, agent_state, buffer, key)
+
+
 def episode_length(cfg: TrainConfig, env: envs.Task) -> int:
     return cfg.episode_length or env.episode_length
 
@@ -114,25 +134,13 @@ def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), batch)
         return env_state, flat, {"train/reward": rewards.mean(), "train/episodes_done": dones.sum()}
 
-    def learn(agent_state, buffer, key):
-        def one_update(s, k):
-            k_sample, k_update = jax.random.split(k)
-            return agent.update(s, replay.sample(buffer, k_sample, cfg.sac.batch_size), k_update)
-
-        agent_state, metrics = jax.lax.scan(one_update, agent_state, jax.random.split(key, cfg.updates_per_iteration))
-        return agent_state, jax.tree.map(jnp.mean, metrics)
-
-    def skip_learning(agent_state, buffer, key):
-        _, shapes = jax.eval_shape(learn, agent_state, buffer, key)
-        return agent_state, jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), shapes)
-
     def iteration(state: TrainState):
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         env_state, batch, metrics = collect(state, k_collect)
         buffer = replay.insert(state.buffer, batch)
         env_steps = state.env_steps + cfg.num_envs * cfg.unroll_length
-        agent_state, sac_metrics = jax.lax.cond(env_steps > cfg.warmup_steps, learn, skip_learning,
-                                                state.agent, buffer, k_learn)
+        agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
+                                               cfg.sac.batch_size, enabled=env_steps > cfg.warmup_steps)
         new = TrainState(agent_state, buffer, env_state, key, state.iteration + 1, env_steps)
         return new, {**metrics, **sac_metrics}
 

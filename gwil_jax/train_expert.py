@@ -23,7 +23,7 @@ import jax
 import numpy as np
 
 import envs
-from gwil_jax import checkpoint, demos, sac, train
+from gwil_jax import checkpoint, cli, demos, sac, train
 
 PRESETS = {
     # A smoke-sized run that finishes in minutes on 2 CPU cores (it will not make an expert).
@@ -32,10 +32,6 @@ PRESETS = {
     "gpu": dict(num_envs=256, unroll_length=1, updates_per_iteration=32, num_iterations=6000, warmup_steps=8192,
                 replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
 }
-
-
-class UsageError(Exception):
-    pass
 
 
 @functools.lru_cache(maxsize=8)
@@ -80,7 +76,7 @@ def parse(argv):
 
 def config_from(args) -> train.TrainConfig:
     if args.env not in envs.names():
-        raise UsageError(f"unknown task {args.env!r}; known tasks: {', '.join(envs.names())}")
+        raise cli.UsageError(f"unknown task {args.env!r}; known tasks: {', '.join(envs.names())}")
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     kw = dict(PRESETS[preset], env=args.env)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"),
@@ -90,25 +86,15 @@ def config_from(args) -> train.TrainConfig:
     try:
         return train.TrainConfig(**kw)
     except ValueError as e:
-        raise UsageError(str(e)) from None
+        raise cli.UsageError(str(e)) from None
 
 
 def run(args) -> dict:
     cfg = config_from(args)
     run_dir = args.run_dir or os.path.join("runs", f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
-    config_path = os.path.join(run_dir, "config.json")
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
-    if args.resume:
-        if not os.path.isfile(config_path):
-            raise UsageError(f"--resume: no run to resume in {run_dir}")
-        with open(config_path) as f:
-            if json.dumps(json.load(f), sort_keys=True) != cfg_json:
-                raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
-    elif os.path.exists(run_dir):
-        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
-    os.makedirs(run_dir, exist_ok=True)
-    with open(config_path, "w") as f:
-        f.write(cfg_json)
+    cli.check_run_dir(run_dir, cfg_json, args.resume)
+    cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm
 
@@ -158,12 +144,7 @@ def run(args) -> dict:
     return summary
 
 
-def main(argv=None):
-    try:
-        return run(parse(argv))
-    except (UsageError, demos.DemoError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+main = cli.main(lambda argv: run(parse(argv)), errors=(demos.DemoError,))
 
 
 if __name__ == "__main__":

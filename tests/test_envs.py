@@ -15,12 +15,6 @@ from envs import maze
 
 suite = pytest.importorskip("dm_control.suite")
 
-DMC = {
-    "pendulum_swingup": ("pendulum", "swingup"),
-    "cartpole_swingup": ("cartpole", "swingup"),
-    "cheetah_run": ("cheetah", "run"),
-    "walker_walk": ("walker", "walk"),
-}
 # (task, settings, steps checked, max |qpos error| measured there × ~10, reward-sum tolerance).
 # MJX in float32 vs MuJoCo in float64. The FAST settings (4 solver / 8 line-search iterations,
 # floor-only contacts) cost the walker its trajectory after ~20 contact-rich steps (error 0.04
@@ -49,7 +43,7 @@ def _compiled(name, settings):
 @pytest.mark.parametrize("name,settings,steps,qpos_tol,reward_rtol", ROLLOUTS)
 def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
     env, init, step = _compiled(name, settings)
-    dm = suite.load(*DMC[name], task_kwargs={"random": 1})
+    dm = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": 1})
     ts = dm.reset()
     data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
     state = State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())

@@ -1,0 +1,44 @@
+"""What the command-line entry points share: the run directory contract and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from typing import Callable
+
+
+class UsageError(Exception):
+    """Bad input from the user; reported as one line, exit status 2."""
+
+
+def check_run_dir(run_dir: str, config_json: str, resume: bool) -> None:
+    """A new run needs a new directory; `--resume` needs one started with the same config."""
+    config_path = os.path.join(run_dir, "config.json")
+    if resume:
+        if not os.path.isfile(config_path):
+            raise UsageError(f"--resume: no run to resume in {run_dir}")
+        with open(config_path) as f:
+            if json.dumps(json.load(f), sort_keys=True) != config_json:
+                raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+    elif os.path.exists(run_dir):
+        raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+
+
+def write_config(run_dir: str, config_json: str) -> None:
+    os.makedirs(run_dir, exist_ok=True)
+    with open(os.path.join(run_dir, "config.json"), "w") as f:
+        f.write(config_json)
+
+
+def main(run: Callable, errors: tuple = ()) -> Callable:
+    """Wrap `run(argv)` so that `UsageError` (and `errors`) print one line and exit 2."""
+
+    def wrapped(argv=None):
+        try:
+            return run(argv)
+        except (UsageError, *errors) as e:
+            print(f"error: {e}", file=sys.stderr)
+            sys.exit(2)
+
+    return wrapped
