@@ -49,7 +49,7 @@ def mjx_steps_per_s(env, batch, steps, repeats, key):
 
 
 def dm_control_steps_per_s(name, steps=2000):
-    """One dm_control environment on one CPU core (as the paper's code runs)."""
+    """One dm_control environment in this process (MuJoCo steps on one core, as the paper's code)."""
     try:
         from dm_control import suite
     except ImportError:
@@ -84,7 +84,6 @@ def main(argv=None):
     if unknown:
         parser.error(f"unknown tasks {unknown}; known: {envs.names()}")
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     dmc = {t: dm_control_steps_per_s(t) for t in tasks if t in envs.DM_CONTROL_NAMES}
     device = jax.devices()[0].device_kind
     rows = []

@@ -97,7 +97,7 @@ def config_from(args) -> GWILConfig:
 
 
 @functools.lru_cache(maxsize=4)
-def compiled(cfg: GWILConfig, demo_path: str, seeds: int):
+def compiled(cfg: GWILConfig, demo_path: str):
     demo = demos.load(demo_path)
     try:
         g = make_gwil(cfg, demo)
@@ -135,7 +135,7 @@ def run(args) -> dict:
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume)
-    g, init, iteration, evaluate = compiled(cfg, demo_path, args.seeds)  # validates the demo first
+    g, init, iteration, evaluate = compiled(cfg, demo_path)  # validates the demo first
     cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm
