@@ -1,11 +1,13 @@
 """Our SAC trainer vs `brax.training.agents.sac.train` on the same task and settings.
 
-Same task, number of envs, batch size and update-to-data ratio (one env step of every env,
-then `--updates` gradient steps). Prints env steps/s and gradient updates/s side by side, with
-the ratio ours / brax, and writes JSON.
+Same task, networks (256-256 MLPs, LayerNorm in the critics), number of envs, batch size and
+update-to-data ratio (one env step of every env, then `--updates` gradient steps). Prints env
+steps/s and gradient updates/s side by side, with the ratio ours / brax, and writes JSON.
+Ours is timed after compiling; brax's `train` is timed whole at two lengths and differenced.
 
     python benchmarks/sac_throughput.py --env cartpole_swingup --num-envs 256 --updates 32 --batch 1024
-    python benchmarks/sac_throughput.py --env pendulum_swingup --num-envs 8 --updates 2 --batch 64 --iterations 20  # CPU
+    python benchmarks/sac_throughput.py --env pendulum_swingup --num-envs 8 --updates 2 --batch 64 \
+        --iterations 20                                                   # a CPU smoke run
 
 brax 0.14.2's training code calls `jax.device_put_replicated`, which current jax removed; a
 shim below (benchmark only) restores it for one device.
@@ -14,6 +16,7 @@ shim below (benchmark only) restores it for one device.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import time
@@ -51,27 +54,33 @@ def ours(args):
         state, m = iteration(state)
     jax.block_until_ready(m)
     sec = time.perf_counter() - start
-    return dict(env_steps_per_s=args.iterations * args.num_envs / sec, updates_per_s=args.iterations * args.updates / sec)
+    return dict(env_steps_per_s=args.iterations * args.num_envs / sec,
+                updates_per_s=args.iterations * args.updates / sec)
 
 
 def brax_sac(args):
+    """brax's `sac.train` timed whole, at two lengths: the difference is training alone
+    (compile, replay prefill and the one final evaluation are the same in both)."""
     _shim_device_put_replicated()
+    from brax.training.agents.sac import networks as brax_networks
     from brax.training.agents.sac import train as brax_train
 
     env = envs.make(args.env)
-    times, steps = [], []
 
-    def progress(num_steps, metrics):
-        times.append(time.perf_counter()), steps.append(num_steps)
+    def seconds(iterations):
+        start = time.perf_counter()
+        brax_train.train(env, num_timesteps=iterations * args.num_envs, episode_length=env.episode_length,
+                         num_envs=args.num_envs, batch_size=args.batch, grad_updates_per_step=args.updates,
+                         num_evals=1, num_eval_envs=1, min_replay_size=args.batch, max_replay_size=args.replay,
+                         learning_rate=3e-4, discounting=0.99, seed=0,
+                         network_factory=functools.partial(brax_networks.make_sac_networks,
+                                                           q_network_layer_norm=True))  # as ours
+        return time.perf_counter() - start
 
-    total = args.num_envs * args.iterations * 2
-    brax_train.train(env, num_timesteps=total, episode_length=env.episode_length, num_envs=args.num_envs,
-                     batch_size=args.batch, grad_updates_per_step=args.updates, num_evals=3, num_eval_envs=1,
-                     min_replay_size=args.batch, max_replay_size=args.replay, learning_rate=3e-4,
-                     discounting=0.99, progress_fn=progress, seed=0)
-    # Between the 2nd and 3rd progress calls: compiled training only (plus one tiny eval).
-    sec, n = times[2] - times[1], steps[2] - steps[1]
-    return dict(env_steps_per_s=n / sec, updates_per_s=n / args.num_envs * args.updates / sec)
+    short, long = args.iterations, 3 * args.iterations
+    sec = seconds(long) - seconds(short)
+    n = long - short
+    return dict(env_steps_per_s=n * args.num_envs / sec, updates_per_s=n * args.updates / sec)
 
 
 def main(argv=None):

@@ -10,6 +10,12 @@ A new task: one file per family defining a `base.Task` subclass, one line in `_R
 from __future__ import annotations
 
 import functools
+import os
+
+# MuJoCo picks its OpenGL backend when first imported: without a display, offscreen rendering
+# (the videos) needs EGL, a GPU driver's or Mesa's. A user's own MUJOCO_GL wins.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+    os.environ["MUJOCO_GL"] = "egl"
 from typing import Callable, Dict, List, Tuple
 
 from envs import base

@@ -10,11 +10,13 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import os
+import warnings
 from typing import Callable, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
 import mujoco
+import numpy as np
 from brax.envs.base import PipelineEnv, State
 from brax.io import mjcf
 from mujoco import mjx
@@ -130,7 +132,11 @@ class Task(PipelineEnv):
 
     def __init__(self, model: mujoco.MjModel, n_frames: int = 1):
         self.mj_model = model
-        super().__init__(mjcf.load_model(model), backend="mjx", n_frames=n_frames)
+        with warnings.catch_warnings():
+            # brax warns on every load that its own pipelines are unmaintained; we use MJX's.
+            warnings.filterwarnings("ignore", message="Brax System", category=UserWarning)
+            system = mjcf.load_model(model)
+        super().__init__(system, backend="mjx", n_frames=n_frames)
 
     # -- what a task family defines -------------------------------------------------------
     def initial_state(self, rng: jax.Array) -> Tuple[jax.Array, jax.Array]:
@@ -175,7 +181,8 @@ class Task(PipelineEnv):
         data = self.refresh(self.pipeline_step(state.pipeline_state, action))
         info = {**state.info, **self.next_info(data, state.info)}
         reward, terms = self.reward_terms(data, action, info)
-        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        # Keep keys that wrappers added (brax's EvalWrapper adds "reward"), as brax's own envs do.
+        metrics = {**state.metrics, **{f"reward/{k}": v for k, v in terms.items()}}
         return state.replace(
             pipeline_state=data,
             obs=self.observation(data),
@@ -195,6 +202,14 @@ class Task(PipelineEnv):
     def observation_size(self) -> int:
         # brax's version runs an eager reset (cheetah's takes 200 physics steps): trace it instead.
         return jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs.shape[-1]
+
+    # -- rendering --------------------------------------------------------------------------
+    render_camera: str = ""  # the model's camera for videos ("": MuJoCo's free camera)
+
+    def qpos_from_obs(self, obs: np.ndarray) -> Optional[np.ndarray]:
+        """(T, nq) joint positions behind a trajectory of observations (T, d_obs), so that a
+        demonstration can be rendered; None where the observations do not determine them."""
+        return None
 
     # -- what GWIL compares ----------------------------------------------------------------
     def features(self, obs: jax.Array, action: jax.Array, state_only: bool = False) -> jax.Array:

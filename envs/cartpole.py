@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mujoco import mjx
 
@@ -31,6 +32,11 @@ class CartpoleSwingup(base.Task):
         k1, k2 = jax.random.split(rng)
         qpos = jnp.array([0.0, jnp.pi]) + 0.01 * jax.random.normal(k1, (2,))
         return qpos, 0.01 * jax.random.normal(k2, (2,))
+
+    render_camera = "fixed"
+
+    def qpos_from_obs(self, obs):
+        return np.stack([obs[:, 0], np.arctan2(obs[:, 2], obs[:, 1])], axis=1)
 
     def refresh(self, data):
         return mjx.kinematics(self.sys, data)  # obs and reward read xmat/qpos/qvel only

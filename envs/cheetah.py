@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from envs import base
 
@@ -30,6 +31,13 @@ class CheetahRun(base.Task):
 
     def observation(self, data):
         return jnp.concatenate([data.qpos[1:], data.qvel])
+
+    render_camera = "side"
+
+    def qpos_from_obs(self, obs):
+        # The root's x is not observed: integrate its velocity (the side camera tracks the body).
+        x = np.concatenate([[0.0], np.cumsum(obs[:-1, 8]) * float(self.dt)])
+        return np.concatenate([x[:, None], obs[:, :8]], axis=1)
 
     def speed(self, data):
         return data.sensordata[self._speed_sensor]

@@ -104,6 +104,9 @@ class PointMassMaze(base.Task):
     def observation(self, data):
         return jnp.concatenate([data.qvel[:2], data.qpos[:2], self.goal])
 
+    def qpos_from_obs(self, obs):
+        return np.asarray(obs[:, 2:4])
+
     def reached(self, data):
         return jnp.linalg.norm(data.qpos[:2] - self.goal) < GOAL_RADIUS
 

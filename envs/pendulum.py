@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mujoco import mjx
 
@@ -29,6 +30,11 @@ class PendulumSwingup(base.Task):
     def observation(self, data):
         xmat = data.xmat[self._pole]
         return jnp.stack([xmat[2, 2], xmat[0, 2], data.qvel[0]])
+
+    render_camera = "fixed"
+
+    def qpos_from_obs(self, obs):
+        return np.arctan2(obs[:, 1], obs[:, 0])[:, None]  # pole zz = cos θ, xz = sin θ
 
     def reward_terms(self, data, action, info):
         upright = base.tolerance(data.xmat[self._pole, 2, 2], (_COSINE_BOUND, 1.0))

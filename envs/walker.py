@@ -30,6 +30,8 @@ class Walker(base.Task):
         orientations = data.xmat[1:][:, [0, 0], [0, 2]].reshape(-1)
         return jnp.concatenate([orientations, data.xpos[self._torso, 2:3], data.qvel])
 
+    render_camera = "side"
+
     def horizontal_velocity(self, data):
         return data.sensordata[self._speed_sensor]
 

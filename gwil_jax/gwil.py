@@ -14,7 +14,7 @@ The task's true reward is only logged (and used if `external_reward_weight` > 0)
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Dict, NamedTuple, Tuple
+from typing import Callable, Dict, NamedTuple, Optional, Tuple
 
 import flax
 import jax
@@ -39,7 +39,10 @@ class GWILConfig:
     solver: str = "cg"
     solver_iters: int = 40
     sinkhorn_iters: int = 50
-    normalize: str = "batch"  # "batch": z-score over the iteration's valid steps; "none"
+    # How pseudo-rewards are z-scored when inserted: "buffer": with the running mean/std of every
+    # pseudo-reward inserted so far (the scale settles, so old and new transitions agree);
+    # "batch": over the iteration's own valid steps; "none": raw (they sum to -GW² per episode).
+    normalize: str = "buffer"
     external_reward_weight: float = 0.0
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
@@ -51,8 +54,8 @@ class GWILConfig:
     def __post_init__(self):
         if self.solver not in ("cg", "entropic"):
             raise ValueError(f"solver must be 'cg' or 'entropic', not {self.solver!r}")
-        if self.normalize not in ("batch", "none"):
-            raise ValueError(f"normalize must be 'batch' or 'none', not {self.normalize!r}")
+        if self.normalize not in ("buffer", "batch", "none"):
+            raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         for name in ("num_envs", "episode_length", "subsample", "updates_per_iteration", "num_iterations",
                      "replay_capacity", "num_eval_envs"):
             if getattr(self, name) < 1:
@@ -68,6 +71,20 @@ class GWILState:
     key: jax.Array
     iteration: jax.Array  # () int32
     env_steps: jax.Array  # () int32
+    reward_moments: jax.Array  # (3,): count, mean, sum of squared deviations of inserted pseudo-rewards
+
+
+def merge_moments(moments: jax.Array, x: jax.Array, mask: jax.Array) -> jax.Array:
+    """Running (count, mean, M2) updated with the valid entries of `x` (Chan et al.'s formula)."""
+    n_a, mean_a, m2_a = moments
+    n_b = mask.sum()
+    mean_b = jnp.sum(x * mask) / jnp.maximum(n_b, 1.0)
+    m2_b = jnp.sum(((x - mean_b) * mask) ** 2)
+    n = n_a + n_b
+    delta = mean_b - mean_a
+    mean = mean_a + delta * n_b / jnp.maximum(n, 1.0)
+    m2 = m2_a + m2_b + delta**2 * n_a * n_b / jnp.maximum(n, 1.0)
+    return jnp.stack([n, mean, m2])
 
 
 class GWIL(NamedTuple):
@@ -77,7 +94,8 @@ class GWIL(NamedTuple):
     init: Callable[[jax.Array], GWILState]
     iteration: Callable[[GWILState], Tuple[GWILState, Dict[str, jax.Array]]]
     evaluate: Callable[[GWILState, jax.Array], Dict[str, jax.Array]]
-    rollout: Callable  # (actor params, key, deterministic, random) -> episode dict
+    rollout: Callable  # (actor params, key, n, deterministic, random) -> episode dict
+    gw_rewards: Callable  # episode dict -> (pseudo-rewards (n, T), GWOutput)
 
 
 def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarray:
@@ -89,7 +107,10 @@ def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarra
     return feats[:: cfg.subsample]
 
 
-def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
+def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None) -> GWIL:
+    """`split_batch` (from `gwil_jax.sharding`) places arrays with a leading batch axis of
+    episodes or of SAC samples, to split them over devices; None keeps them where they are."""
+    split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
     expert = envs.make(cfg.expert_env)
     x_e = jnp.asarray(expert_features(demo, expert, cfg))
@@ -103,12 +124,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
     def init(key):
         k_agent, key = jax.random.split(key)
         return GWILState(agent.init(k_agent), replay.init(cfg.replay_capacity, env.observation_size, env.action_size),
-                         key, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32))
+                         key, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros(3))
 
     def rollout(actor, key, n, deterministic=False, random=False):
         """n fresh episodes of T steps; leaves (n, T, ...); `alive` marks steps before the end."""
         k_reset, k_steps = jax.random.split(key)
-        first = jax.vmap(env.reset)(jax.random.split(k_reset, n))
+        first = split(jax.vmap(env.reset)(jax.random.split(k_reset, n)))
 
         def one_step(carry, k):
             state, alive = carry
@@ -120,7 +141,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
             return (nxt, alive * (1.0 - nxt.done)), out
 
         _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), jax.random.split(k_steps, T))
-        return jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep)
+        return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
     def gw_rewards(ep):
         """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes."""
@@ -139,21 +160,22 @@ def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
         ep = rollout(state.agent.actor, k_roll, cfg.num_envs, random=warm)
         pseudo, out = gw_rewards(ep)
         alive = ep["alive"]
+        moments = merge_moments(state.reward_moments, pseudo, alive)
         if cfg.normalize == "batch":
-            n_valid = jnp.maximum(alive.sum(), 1.0)
-            mean = jnp.sum(pseudo * alive) / n_valid
-            std = jnp.sqrt(jnp.sum(((pseudo - mean) * alive) ** 2) / n_valid)
-            reward = (pseudo - mean) / jnp.maximum(std, 1e-8) * alive
+            batch_moments = merge_moments(jnp.zeros(3), pseudo, alive)
+            mean, std = batch_moments[1], jnp.sqrt(batch_moments[2] / jnp.maximum(batch_moments[0], 1.0))
+        elif cfg.normalize == "buffer":
+            mean, std = moments[1], jnp.sqrt(moments[2] / jnp.maximum(moments[0], 1.0))
         else:
-            reward = pseudo
-        reward = reward + cfg.external_reward_weight * ep["reward"]
+            mean, std = 0.0, 1.0
+        reward = (pseudo - mean) / jnp.maximum(std, 1e-8) * alive + cfg.external_reward_weight * ep["reward"]
         flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
         batch = Transition(flat(ep["obs"]), flat(ep["action"]), flat(reward), flat(1.0 - ep["done"]),
                            flat(ep["next_obs"]), flat(alive))
         buffer = replay.insert(state.buffer, batch)
 
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
-                                               cfg.sac.batch_size, enabled=~warm)
+                                               cfg.sac.batch_size, enabled=~warm, split_batch=split_batch)
         steps = state.env_steps + jnp.sum(alive).astype(jnp.int32)
         metrics = {
             "gw2": out.cost.mean(),
@@ -163,13 +185,14 @@ def make_gwil(cfg: GWILConfig, demo: Demo) -> GWIL:
             "gw_marginal_error": out.marginal_error.max(),
             **sac_metrics,
         }
-        return GWILState(agent_state, buffer, key, state.iteration + 1, steps), metrics
+        return GWILState(agent_state, buffer, key, state.iteration + 1, steps, moments), metrics
 
     def evaluate(state: GWILState, key):
         """Deterministic policy: true return (never trained on) and GW² to the expert."""
         ep = rollout(state.agent.actor, key, cfg.num_eval_envs, deterministic=True)
         _, out = gw_rewards(ep)
         return {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(), "eval/gw2": out.cost.mean(),
-                "eval/episode_length": ep["alive"].sum(1).mean()}
+                "eval/episode_length": ep["alive"].sum(1).mean(),
+                "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean()}  # e.g. the maze's goal reached
 
-    return GWIL(cfg, env, agent, init, iteration, evaluate, rollout)
+    return GWIL(cfg, env, agent, init, iteration, evaluate, rollout, gw_rewards)

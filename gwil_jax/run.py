@@ -5,8 +5,9 @@
     python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
-events, learning-curve plots, orbax checkpoints and policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once
-(vmapped over the seed axis).
+events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
+policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once (vmapped over
+the seed axis).
 """
 
 from __future__ import annotations
@@ -19,12 +20,13 @@ import json
 import os
 import sys
 import time
+from typing import Optional
 
 import jax
 import numpy as np
 
 import envs
-from gwil_jax import checkpoint, cli, demos, policy, sac
+from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 PAIRS = {
@@ -57,14 +59,18 @@ def parse(argv):
     p.add_argument("--updates-per-iteration", type=int)
     p.add_argument("--solver", choices=["cg", "entropic"])
     p.add_argument("--state-only", action="store_true", help="compare states only (default: state-action)")
-    p.add_argument("--normalize", choices=["batch", "none"])
+    p.add_argument("--normalize", choices=["buffer", "batch", "none"])
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
+                                               "when they divide evenly, else the episodes and SAC batches")
+    p.add_argument("--minutes", type=float, help="stop after this wall-clock budget (counted across resumes)")
     p.add_argument("--eval-every", type=int, default=5)
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
     p.add_argument("--resume", action="store_true")
+    p.add_argument("--no-video", action="store_true", help="skip the MP4 of the agent beside the expert")
     return p.parse_args(argv)
 
 
@@ -97,13 +103,18 @@ def config_from(args) -> GWILConfig:
 
 
 @functools.lru_cache(maxsize=4)
-def compiled(cfg: GWILConfig, demo_path: str):
+def compiled(cfg: GWILConfig, demo_path: str, seeds: int = 1, devices: Optional[int] = None):
+    """The GWIL functions of a config, jitted and vmapped over seeds, laid out on `devices`."""
+    try:
+        layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.sac.batch_size)
+    except ValueError as e:
+        raise cli.UsageError(str(e)) from None
     demo = demos.load(demo_path)
     try:
-        g = make_gwil(cfg, demo)
+        g = make_gwil(cfg, demo, split_batch=layout.split_batch())
     except ValueError as e:
         raise cli.UsageError(f"{demo_path}: {e}") from None
-    return g, jax.jit(jax.vmap(g.init)), jax.jit(jax.vmap(g.iteration)), jax.jit(jax.vmap(g.evaluate))
+    return g, layout, layout.jit(jax.vmap(g.init)), layout.jit(jax.vmap(g.iteration)), layout.jit(jax.vmap(g.evaluate))
 
 
 def _plot(rows, run_dir):
@@ -127,6 +138,25 @@ def _plot(rows, run_dir):
     plt.close(fig)
 
 
+def _video(run_dir: str, cfg: GWILConfig, demo_path: str) -> None:
+    """agent_vs_expert.mp4: one deterministic episode of seed 0 beside the demonstration."""
+    env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
+    act = policy.load(run_dir)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    state, qpos = reset(jax.random.PRNGKey(0)), []
+    for _ in range(cfg.episode_length):
+        qpos.append(np.asarray(state.pipeline_state.qpos))
+        state = step(state, act(state.obs))
+        if float(state.done):
+            break
+    try:
+        path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, np.stack(qpos), expert,
+                                         demos.load(demo_path).obs)
+        print(f"video: {path}", file=sys.stderr)
+    except video.VideoUnavailable as e:
+        print(f"no video: {e}", file=sys.stderr)
+
+
 def run(args) -> dict:
     cfg = config_from(args)
     demo_path = args.demo or os.path.join("experiments", "demos", f"{cfg.expert_env}.npz")
@@ -135,16 +165,16 @@ def run(args) -> dict:
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume)
-    g, init, iteration, evaluate = compiled(cfg, demo_path)  # validates the demo first
+    g, layout, init, iteration, evaluate = compiled(cfg, demo_path, args.seeds, args.devices)  # validates first
     cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm
 
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
-    state = init(keys)
+    state = init(layout.place(keys))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
-        state = checkpoint.restore_latest(mgr, state) or state
+        state = layout.place(checkpoint.restore_latest(mgr, state) or state)
     log_path = os.path.join(run_dir, "metrics.jsonl")
     rows = [json.loads(line) for line in open(log_path)] if args.resume and os.path.exists(log_path) else []
     try:
@@ -167,10 +197,12 @@ def run(args) -> dict:
         row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
                "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
                **{k: float(np.mean(v)) for k, v in metrics.items()}}
-        if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1:
+        out_of_time = args.minutes is not None and row["seconds"] > 60 * args.minutes
+        if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
             ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)))
             row.update({k: float(np.mean(v)) for k, v in ev.items()})
             row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
+            row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
         rows.append(row)
         log.write(json.dumps(row) + "\n"), log.flush()
         if writer is not None:
@@ -179,9 +211,11 @@ def run(args) -> dict:
                     writer.add_scalar(k, v, row["env_steps"])
         bar.set_postfix(gw2=f"{row['gw2']:.4f}", true=f"{row.get('eval/true_return', float('nan')):.1f}",
                         sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
-        if done % args.checkpoint_every == 0 or done == cfg.num_iterations:
+        if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
             checkpoint.save(mgr, done, state)
             policy.save(run_dir, state.agent.actor)
+        if out_of_time:
+            break
     bar.close()
     log.close()
     if writer is not None:
@@ -193,12 +227,15 @@ def run(args) -> dict:
             w.writeheader()
             w.writerows([{k: r.get(k, "") for k in keys_} for r in rows])
         _plot(rows, run_dir)
+    if rows and not args.no_video:
+        _video(run_dir, cfg, demo_path)
     evals = [r for r in rows if "eval/gw2" in r]
     summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
                "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
                "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
                "last_true_return": evals[-1]["eval/true_return"] if evals else None,
-               "seconds": rows[-1]["seconds"] if rows else 0.0}
+               "seconds": rows[-1]["seconds"] if rows else 0.0,
+               "device_layout": layout.layout, "devices": 1 if layout.mesh is None else layout.mesh.size}
     print(json.dumps(summary))
     return summary
 

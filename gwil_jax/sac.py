@@ -34,17 +34,21 @@ class SACConfig:
     batch_size: int = 512
     init_alpha: float = 1.0
     reward_scale: float = 1.0
+    critic_layer_norm: bool = True  # LayerNorm after each hidden layer of the critics
 
 
 class MLP(nn.Module):
     features: Sequence[int]
     activate_final: bool = False
+    layer_norm: bool = False  # on hidden layers, before the ReLU
 
     @nn.compact
     def __call__(self, x):
         for i, width in enumerate(self.features):
             x = nn.Dense(width, kernel_init=nn.initializers.lecun_uniform())(x)
             if i < len(self.features) - 1 or self.activate_final:
+                if self.layer_norm:
+                    x = nn.LayerNorm()(x)
                 x = nn.relu(x)
         return x
 
@@ -67,12 +71,13 @@ class TwinCritic(nn.Module):
     """(obs, action) → (…, 2): two independent Q estimates."""
 
     hidden: Sequence[int]
+    layer_norm: bool = True
 
     @nn.compact
     def __call__(self, obs, action):
         x = jnp.concatenate([obs, action], axis=-1)
         q = nn.vmap(MLP, variable_axes={"params": 0}, split_rngs={"params": True}, in_axes=None, out_axes=-1,
-                    axis_size=2)(tuple(self.hidden) + (1,))(x)
+                    axis_size=2)(tuple(self.hidden) + (1,), layer_norm=self.layer_norm)(x)
         return q[..., 0, :]
 
 
@@ -107,7 +112,7 @@ def _squashed_sample(mean, log_std, key):
 
 
 def make_sac(obs_size: int, action_size: int, cfg: SACConfig = SACConfig()) -> SAC:
-    actor, critic = Actor(action_size, cfg.hidden), TwinCritic(cfg.hidden)
+    actor, critic = Actor(action_size, cfg.hidden), TwinCritic(cfg.hidden, cfg.critic_layer_norm)
     actor_tx, critic_tx, alpha_tx = optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr), optax.adam(cfg.alpha_lr)
     target_entropy = -float(action_size)
 

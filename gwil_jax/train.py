@@ -3,7 +3,7 @@
     trainer = make_trainer(cfg)
     state = trainer.init(key)
     state, metrics = trainer.iteration(state)      # jit-compiled, pure
-    returns = trainer.evaluate(state, key)
+    scores = trainer.evaluate(state, key)          # {"eval/return", "eval/terminated"}
 
 or, the whole run as one compiled function of a key (seeds can be vmapped):
 
@@ -18,7 +18,7 @@ no update taken, until `warmup_steps` env steps have been collected.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Dict, NamedTuple, Optional, Tuple
+from typing import Any, Callable, Dict, NamedTuple, Optional, Tuple
 
 import flax
 import jax
@@ -35,8 +35,10 @@ class TrainConfig:
     """One SAC run on a task's own reward (the experts)."""
 
     env: str = "cartpole_swingup"
+    env_kwargs: Tuple[Tuple[str, Any], ...] = ()  # task constructor arguments, e.g. (("reward", "dense"),)
     num_envs: int = 256
-    unroll_length: int = 1  # env steps per env per iteration
+    unroll_length: int = 1  # policy steps per env per iteration
+    action_repeat: int = 1  # task steps per policy step (rewards summed), brax's wrapper
     updates_per_iteration: int = 16
     num_iterations: int = 2000
     warmup_steps: int = 8192
@@ -46,7 +48,8 @@ class TrainConfig:
     sac: sac.SACConfig = sac.SACConfig()
 
     def __post_init__(self):
-        for name in ("num_envs", "unroll_length", "num_iterations", "replay_capacity", "num_eval_envs"):
+        for name in ("num_envs", "unroll_length", "action_repeat", "num_iterations", "replay_capacity",
+                     "num_eval_envs"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
         if self.num_envs * self.unroll_length > self.replay_capacity:
@@ -69,19 +72,22 @@ class Trainer(NamedTuple):
     agent: sac.SAC
     init: Callable[[jax.Array], TrainState]
     iteration: Callable[[TrainState], Tuple[TrainState, Dict[str, jax.Array]]]
-    evaluate: Callable[[TrainState, jax.Array], jax.Array]
+    evaluate: Callable[[TrainState, jax.Array], Dict[str, jax.Array]]
     record: Callable[[TrainState, jax.Array], Dict[str, jax.Array]]
 
 
 def sac_updates(agent: sac.SAC, agent_state: sac.SACState, buffer: replay.ReplayBuffer, key: jax.Array,
-                num_updates: int, batch_size: int, enabled: jax.Array):
+                num_updates: int, batch_size: int, enabled: jax.Array,
+                split_batch: Optional[Callable[[Transition], Transition]] = None):
     """`num_updates` SAC steps on uniform replay samples (one `lax.scan`), or none where
-    `enabled` is False. Returns the agent state and the mean metrics (zeros when skipped)."""
+    `enabled` is False. `split_batch` places each sampled batch (e.g. over devices, see
+    `gwil_jax.sharding`). Returns the agent state and the mean metrics (zeros when skipped)."""
+    split_batch = split_batch or (lambda batch: batch)
 
     def learn(agent_state, buffer, key):
         def one_update(s, k):
             k_sample, k_update = jax.random.split(k)
-            return agent.update(s, replay.sample(buffer, k_sample, batch_size), k_update)
+            return agent.update(s, split_batch(replay.sample(buffer, k_sample, batch_size)), k_update)
 
         agent_state, metrics = jax.lax.scan(one_update, agent_state, jax.random.split(key, num_updates))
         return agent_state, jax.tree.map(jnp.mean, metrics)
@@ -98,10 +104,12 @@ def episode_length(cfg: TrainConfig, env: envs.Task) -> int:
 
 
 def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
-    env = env or envs.make(cfg.env)
+    env = env or envs.make(cfg.env, **dict(cfg.env_kwargs))
     length = episode_length(cfg, env)
-    train_env = brax_training.wrap(env, episode_length=length, action_repeat=1)
-    eval_env = brax_training.EpisodeWrapper(brax_training.VmapWrapper(env), length, 1)
+    repeat = cfg.action_repeat
+    train_env = brax_training.wrap(env, episode_length=length, action_repeat=repeat)
+    eval_env = brax_training.EpisodeWrapper(brax_training.VmapWrapper(env), length, repeat)
+    policy_steps = -(-length // repeat)
     agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
 
     def init(key):
@@ -138,39 +146,44 @@ def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
         key, k_collect, k_learn = jax.random.split(state.key, 3)
         env_state, batch, metrics = collect(state, k_collect)
         buffer = replay.insert(state.buffer, batch)
-        env_steps = state.env_steps + cfg.num_envs * cfg.unroll_length
+        env_steps = state.env_steps + cfg.num_envs * cfg.unroll_length * repeat
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
                                                cfg.sac.batch_size, enabled=env_steps > cfg.warmup_steps)
         new = TrainState(agent_state, buffer, env_state, key, state.iteration + 1, env_steps)
         return new, {**metrics, **sac_metrics}
 
     def evaluate(state: TrainState, key):
-        """Mean undiscounted return of the deterministic policy over `num_eval_envs` episodes."""
+        """The deterministic policy over `num_eval_envs` episodes: mean undiscounted return, and
+        the fraction of episodes the task itself ended (the maze's goal) before the time limit."""
         first = eval_env.reset(jax.random.split(key, cfg.num_eval_envs))
 
         def one_step(carry, _):
-            env_state, ret, alive = carry
+            env_state, ret, alive, ended = carry
             action = agent.act(state.agent.actor, env_state.obs, deterministic=True)
             nxt = eval_env.step(env_state, action)
-            return (nxt, ret + alive * nxt.reward, alive * (1.0 - nxt.done)), ()
+            ended = ended + alive * nxt.done * (1.0 - nxt.info["truncation"])
+            return (nxt, ret + alive * nxt.reward, alive * (1.0 - nxt.done), ended), ()
 
-        (_, ret, _), _ = jax.lax.scan(one_step, (first, jnp.zeros(cfg.num_eval_envs), jnp.ones(cfg.num_eval_envs)),
-                                      (), length)
-        return ret.mean()
+        zeros, ones = jnp.zeros(cfg.num_eval_envs), jnp.ones(cfg.num_eval_envs)
+        (_, ret, _, ended), _ = jax.lax.scan(one_step, (first, zeros, ones, zeros), (), policy_steps)
+        return {"eval/return": ret.mean(), "eval/terminated": ended.mean()}
 
     def record(state: TrainState, key):
         """One deterministic episode of the raw task: obs (T, d_obs), action (T, d_act), reward,
-        done (T,); steps after the first done are marked by `valid` = False."""
+        done (T,); steps after the first done are marked by `valid` = False. Each policy action
+        is held for `action_repeat` task steps, every one of which is recorded."""
         first = env.reset(key)
 
-        def one_step(carry, _):
-            env_state, alive = carry
-            action = agent.act(state.agent.actor, env_state.obs, deterministic=True)
+        def one_step(carry, t):
+            env_state, alive, held = carry
+            fresh = agent.act(state.agent.actor, env_state.obs, deterministic=True)
+            action = jnp.where(t % repeat == 0, fresh, held)
             nxt = env.step(env_state, action)
             out = dict(obs=env_state.obs, action=action, reward=nxt.reward, valid=alive > 0)
-            return (nxt, alive * (1.0 - nxt.done)), out
+            return (nxt, alive * (1.0 - nxt.done), action), out
 
-        _, out = jax.lax.scan(one_step, (first, jnp.ones(())), (), length)
+        carry = (first, jnp.ones(()), jnp.zeros(env.action_size))
+        _, out = jax.lax.scan(one_step, carry, jnp.arange(length))
         return out
 
     return Trainer(cfg, env, agent, init, iteration, evaluate, record)

@@ -20,7 +20,6 @@ import time
 from importlib import metadata
 
 import jax
-import numpy as np
 
 import envs
 from gwil_jax import checkpoint, cli, demos, sac, train
@@ -30,8 +29,15 @@ PRESETS = {
     "cpu": dict(num_envs=16, unroll_length=1, updates_per_iteration=4, num_iterations=200, warmup_steps=512,
                 replay_capacity=100_000, sac=sac.SACConfig(batch_size=128)),
     "gpu": dict(num_envs=256, unroll_length=1, updates_per_iteration=32, num_iterations=6000, warmup_steps=8192,
-                replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
+                replay_capacity=1_000_000,
+                sac=sac.SACConfig(batch_size=1024, actor_lr=1e-3, critic_lr=1e-3, alpha_lr=1e-3)),
 }
+# Per-task changes to any preset. The pendulum's reward is sparse (within 8 degrees of upright):
+# holding each action for 4 steps makes random exploration pump energy (as MuJoCo Playground does).
+# The mazes' experts learn from the dense corridor-progress reward (the sparse one is the test).
+TASK_DEFAULTS = {"pendulum_swingup": dict(action_repeat=4),
+                 "point_mass_maze": dict(env_kwargs=(("reward", "dense"),)),
+                 "point_mass_maze_reflected": dict(env_kwargs=(("reward", "dense"),))}
 
 
 @functools.lru_cache(maxsize=8)
@@ -54,6 +60,17 @@ def _versions():
     return out
 
 
+def _logged_seconds(log_path: str, upto_iteration: int) -> float:
+    """Training seconds logged by earlier runs in this run dir, up to the resumed iteration."""
+    seconds = 0.0
+    if os.path.exists(log_path):
+        for line in open(log_path):
+            row = json.loads(line)
+            if row["iteration"] <= upto_iteration:
+                seconds = row["seconds"]
+    return seconds
+
+
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m gwil_jax.train_expert", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -63,6 +80,7 @@ def parse(argv):
     p.add_argument("--num-envs", type=int)
     p.add_argument("--updates-per-iteration", type=int)
     p.add_argument("--episode-length", type=int, help="default: the task's (1000)")
+    p.add_argument("--action-repeat", type=int, help="task steps per policy step (default: per task, else 1)")
     p.add_argument("--minutes", type=float, help="stop training after this wall-clock budget")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=int, default=200, help="iterations between evaluations")
@@ -78,9 +96,10 @@ def config_from(args) -> train.TrainConfig:
     if args.env not in envs.names():
         raise cli.UsageError(f"unknown task {args.env!r}; known tasks: {', '.join(envs.names())}")
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    kw = dict(PRESETS[preset], env=args.env)
+    kw = dict(PRESETS[preset], **TASK_DEFAULTS.get(args.env, {}), env=args.env)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"),
-                        ("updates_per_iteration", "updates_per_iteration"), ("episode_length", "episode_length")):
+                        ("updates_per_iteration", "updates_per_iteration"), ("episode_length", "episode_length"),
+                        ("action_repeat", "action_repeat")):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
     try:
@@ -106,30 +125,33 @@ def run(args) -> dict:
         state = restored if restored is not None else state
     start_iter = int(state.iteration)
     eval_key = jax.random.PRNGKey(args.seed + 10_000)
-    t0, last_return = time.time(), float("nan")
-    log = open(os.path.join(run_dir, "metrics.jsonl"), "a")
+    log_path = os.path.join(run_dir, "metrics.jsonl")
+    t0, scores = time.time() - _logged_seconds(log_path, start_iter), None  # seconds count across resumes
+    log = open(log_path, "a")
+    t_run = time.time()
     bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,
                desc=args.env, file=sys.stderr, disable=None)
     for i in bar:
         state, metrics = iteration(state)
         done = i + 1
         if done % args.eval_every == 0 or done == cfg.num_iterations:
-            last_return = float(evaluate(state, jax.random.fold_in(eval_key, done)))
+            scores = {k: float(v) for k, v in evaluate(state, jax.random.fold_in(eval_key, done)).items()}
             row = {"iteration": done, "env_steps": int(state.env_steps), "seconds": time.time() - t0,
-                   "eval/return": last_return, **{k: float(v) for k, v in metrics.items()}}
+                   **scores, **{k: float(v) for k, v in metrics.items()}}
             log.write(json.dumps(row) + "\n"), log.flush()
-            bar.set_postfix(ret=f"{last_return:.1f}", steps=int(state.env_steps))
+            bar.set_postfix(ret=f"{scores['eval/return']:.1f}", steps=int(state.env_steps))
         if done % args.checkpoint_every == 0:
             checkpoint.save(mgr, done, state)
-        if args.minutes is not None and time.time() - t0 > 60 * args.minutes:
+        if args.minutes is not None and time.time() - t_run > 60 * args.minutes:
             break
     bar.close()
     checkpoint.save(mgr, int(state.iteration), state)
-    wall = time.time() - t0
-    if np.isnan(last_return):
-        last_return = float(evaluate(state, eval_key))
-    summary = {"env": args.env, "eval_return": last_return, "iterations": int(state.iteration),
-               "env_steps": int(state.env_steps), "train_seconds_this_run": wall, "run_dir": run_dir}
+    wall = time.time() - t0  # this run and the ones it resumed
+    if scores is None:
+        scores = {k: float(v) for k, v in evaluate(state, eval_key).items()}
+    summary = {"env": args.env, "eval_return": scores["eval/return"], "eval_terminated": scores["eval/terminated"],
+               "iterations": int(state.iteration),
+               "env_steps": int(state.env_steps), "train_seconds": wall, "run_dir": run_dir}
     if not args.no_demo:
         ep = jax.device_get(record(state, jax.random.PRNGKey(args.seed + 20_000)))
         n = int(ep["valid"].sum())

@@ -153,3 +153,18 @@ def test_vmap_step_equals_single_steps_and_auto_reset():
     np.testing.assert_array_equal(np.asarray(state.done), 1.0)
     np.testing.assert_allclose(state.obs, first_obs, atol=1e-6)
     assert sorted(envs.names()) == envs.names() and "walker_run" in envs.names()
+
+
+@pytest.mark.parametrize("name", ["pendulum_swingup", "cartpole_swingup", "point_mass_maze"])
+def test_qpos_from_obs_recovers_the_joint_positions(name):
+    """The videos render demonstrations from their observations: the inverse must be exact
+    (angles up to whole turns)."""
+    task = envs.make(name)
+    state, step = jax.jit(task.reset)(jax.random.PRNGKey(2)), jax.jit(task.step)
+    obs, qpos = [], []
+    for i in range(20):
+        obs.append(np.asarray(state.obs)), qpos.append(np.asarray(state.pipeline_state.qpos))
+        state = step(state, np.full(task.action_size, 0.8 if i < 10 else -0.8, np.float32))
+    diff = task.qpos_from_obs(np.stack(obs)) - np.stack(qpos)
+    wrapped = (diff + np.pi) % (2 * np.pi) - np.pi
+    np.testing.assert_allclose(wrapped if name != "point_mass_maze" else diff, 0.0, atol=1e-5)

@@ -3,10 +3,11 @@
 import json
 import os
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gwil_jax import demos, evaluate, policy, run
+from gwil_jax import demos, evaluate, policy, run, video
 
 PENDULUM_DEMO = os.path.join(os.path.dirname(__file__), "..", "experiments", "demos", "pendulum_swingup.npz")
 
@@ -36,6 +37,10 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     for name in ("config.json", "metrics.jsonl", "metrics.csv", "curves.png", "tensorboard", "checkpoints",
                  "policy.msgpack"):
         assert os.path.exists(run_dir / name), name
+    # The video, or (a machine without OpenGL) one line saying why there is none.
+    err = capsys.readouterr().err
+    assert os.path.getsize(run_dir / "agent_vs_expert.mp4") > 1000 if "no video:" not in err else \
+        len([line for line in err.splitlines() if "no video:" in line]) == 1
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert all(np.isfinite(r["gw2"]) and r["gw2"] > 0 for r in rows)
     assert len(rows[-1]["eval/true_return_per_seed"]) == 2
@@ -84,3 +89,23 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
     with pytest.raises(SystemExit):
         run.main(tiny(demo_path, existing))
     assert "exists" in capsys.readouterr().err and os.listdir(existing) == []
+
+
+def test_running_reward_moments_match_numpy():
+    from gwil_jax.gwil import merge_moments
+
+    rng = np.random.default_rng(0)
+    chunks = [rng.normal(size=(3, 7)) * s + s for s in (1.0, 5.0, 0.1)]
+    masks = [rng.random((3, 7)) < p for p in (0.9, 0.5, 1.0)]
+    moments = jnp.zeros(3)
+    for x, m in zip(chunks, masks):
+        moments = merge_moments(moments, jnp.asarray(x), jnp.asarray(m, jnp.float32))
+    valid = np.concatenate([x[m] for x, m in zip(chunks, masks)])
+    np.testing.assert_allclose(moments, [valid.size, valid.mean(), valid.var() * valid.size], rtol=1e-5)
+
+
+def test_video_writer_writes_an_mp4_or_a_gif(tmp_path):
+    frames = np.zeros((6, 31, 40, 3), np.uint8)
+    frames[:, :, :20] = 255  # odd height: cropped to even for H.264
+    path = video.write(str(tmp_path / "v.mp4"), frames, fps=10)
+    assert os.path.getsize(path) > 0 and path.endswith((".mp4", ".gif"))

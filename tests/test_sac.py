@@ -64,11 +64,15 @@ def _final_actor(run_dir, cfg):
 def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     whole, parts, demo = str(tmp_path / "whole"), str(tmp_path / "parts"), str(tmp_path / "demo.npz")
     summary = train_expert.main(TINY + ["--run-dir", whole, "--demo-out", demo])
-    assert summary["iterations"] == 4 and summary["env_steps"] == 16
+    # The pendulum's expert holds each action for 4 task steps: 4 iterations x 4 envs x 4.
+    assert summary["iterations"] == 4 and summary["env_steps"] == 64
 
     d = demos.load(demo)
     assert d.obs.shape == (20, 3) and d.action.shape == (20, 1) and d.reward.shape == (20,)
-    assert d.meta["env"] == "pendulum_swingup" and d.meta["training_env_steps"] == 16
+    assert d.meta["env"] == "pendulum_swingup" and d.meta["training_env_steps"] == 64
+    held = d.action.reshape(5, 4)  # every task step is recorded, each action held 4 steps
+    np.testing.assert_array_equal(held, np.repeat(held[:, :1], 4, axis=1))
+    assert len(np.unique(held[:, 0])) > 1
     np.testing.assert_allclose(d.meta["return"], d.reward.sum(), rtol=1e-6)
     assert len(open(os.path.join(whole, "metrics.jsonl")).readlines()) == 2
 

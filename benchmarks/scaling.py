@@ -1,0 +1,141 @@
+"""Wall-clock scaling of one GWIL iteration: its split into env rollout / GW / SAC updates.
+
+Starting from a base configuration (the first value of every list), each axis is varied on
+its own: number of parallel episodes, episode length, number of seeds (vmapped), solver.
+For every point: seconds per iteration (median of repeats, compile excluded), the seconds of
+the rollout alone and of GW alone, the updates as the rest, and env steps/s.
+
+    python benchmarks/scaling.py                                   # the GPU grid
+    python benchmarks/scaling.py --num-envs 4,8 --episode-length 100 --seeds 1 --solver cg \\
+        --updates 8 --repeats 1                                     # CPU smoke
+
+Prints a table, writes JSON (default benchmarks/results/scaling.json) and a PNG beside it.
+Time to a true-return threshold comes from training runs (`gwil_jax.run` logs), not from here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import statistics
+import time
+
+import jax
+
+from gwil_jax import demos, run
+from gwil_jax.gwil import GWILConfig, make_gwil
+
+
+def _median_seconds(fn, *args, repeats):
+    jax.block_until_ready(fn(*args))  # compile and warm up
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
+    """Seconds of one full iteration and of its rollout and GW parts, `seeds` agents vmapped."""
+    g = make_gwil(cfg, demo)
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    state = jax.jit(jax.vmap(g.init))(keys)
+    # Past warm-up, so that the SAC updates run (they are skipped while warming up).
+    state = state.replace(iteration=state.iteration + cfg.warmup_iterations)
+    iteration = jax.jit(jax.vmap(g.iteration))
+    rollout = jax.jit(jax.vmap(lambda actor, k: g.rollout(actor, k, cfg.num_envs)))
+    episodes = rollout(state.agent.actor, keys)
+    gw_part = jax.jit(jax.vmap(g.gw_rewards))
+
+    total = _median_seconds(lambda s: iteration(s)[1], state, repeats=repeats)
+    roll = _median_seconds(rollout, state.agent.actor, keys, repeats=repeats)
+    gw_s = _median_seconds(gw_part, episodes, repeats=repeats)
+    steps = seeds * cfg.num_envs * cfg.episode_length
+    return dict(iteration_s=total, rollout_s=roll, gw_s=gw_s, updates_s=max(total - roll - gw_s, 0.0),
+                gw_fraction=gw_s / total, env_steps_per_s=steps / total)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
+    p.add_argument("--preset", default="gpu", choices=sorted(run.PRESETS), help="the base configuration")
+    p.add_argument("--num-envs", default="256,64,1024,4096", help="parallel episodes per seed")
+    p.add_argument("--episode-length", default="1000,250,500")
+    p.add_argument("--seeds", default="1,5")
+    p.add_argument("--solver", default="cg,entropic")
+    p.add_argument("--updates", type=int, help="SAC updates per iteration (default: the preset's)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--out", default="benchmarks/results/scaling.json")
+    args = p.parse_args(argv)
+
+    expert_env, agent_env = run.PAIRS[args.pair]
+    demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+    base = dict(run.PRESETS[args.preset], expert_env=expert_env, agent_env=agent_env)
+    if args.updates is not None:
+        base["updates_per_iteration"] = args.updates
+    axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
+            "episode_length": [int(v) for v in args.episode_length.split(",")],
+            "seeds": [int(v) for v in args.seeds.split(",")],
+            "solver": args.solver.split(",")}
+    first = {axis: values[0] for axis, values in axes.items()}
+    points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
+
+    device = jax.devices()[0].device_kind
+    print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}; {args.pair}, preset {args.preset}")
+    rows = []
+    for point in points:
+        fields = {k: v for k, v in point.items() if k != "seeds"}
+        replay = max(base["replay_capacity"], fields["num_envs"] * fields["episode_length"])
+        cfg = GWILConfig(**dict(base, **fields, replay_capacity=replay))
+        row = dict(point, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
+                   **measure(cfg, demo, point["seeds"], args.repeats))
+        rows.append(row)
+        print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
+              f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
+              f"updates {row['updates_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
+              f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
+
+    print("\n| envs | T | seeds | solver | s / iteration | rollout | GW | updates | GW % | env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['iteration_s']:.3f} | "
+              f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {100 * r['gw_fraction']:.1f} | "
+              f"{r['env_steps_per_s']:,.0f} |")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(dict(device=device, backend=jax.default_backend(), jax=jax.__version__, pair=args.pair,
+                       base=json.loads(json.dumps(base, default=lambda o: dataclasses.asdict(o))), rows=rows),
+                  f, indent=1)
+    _plot(rows, axes, first, os.path.splitext(args.out)[0] + ".png")
+    print(f"wrote {args.out}")
+
+
+def _plot(rows, axes, first, path):
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return
+    numeric = [a for a in ("num_envs", "episode_length", "seeds") if len(axes[a]) > 1]
+    if not numeric:
+        return
+    fig, panels = plt.subplots(1, len(numeric), figsize=(5 * len(numeric), 4), squeeze=False)
+    for ax, axis in zip(panels[0], numeric):
+        pts = sorted((r for r in rows if all(r[k] == first[k] for k in first if k != axis)), key=lambda r: r[axis])
+        x = [r[axis] for r in pts]
+        for part in ("rollout_s", "gw_s", "updates_s", "iteration_s"):
+            ax.plot(x, [r[part] for r in pts], marker="o", label=part[:-2])
+        ax.set(xlabel=axis, ylabel="seconds per iteration", xscale="log", yscale="log")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
