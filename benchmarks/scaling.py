@@ -9,6 +9,12 @@ the rollout alone and of GW alone, the updates as the rest, and env steps/s.
     python benchmarks/scaling.py --num-envs 4,8 --episode-length 100 --seeds 1 --solver cg \\
         --updates 8 --repeats 1                                     # CPU smoke
 
+With `--devices 1,2,4,8` it measures device scaling instead: seconds per iteration and env
+steps/s at fixed work per device (weak: `--scale-by` episodes or seeds multiplied by the device
+count) and at fixed global work (strong), with the efficiencies t(1)/t(n) and t(1)/(n t(n)).
+
+    python benchmarks/scaling.py --devices 1,2,4,8 --scale-by episodes
+
 Prints a table, writes JSON (default benchmarks/results/scaling.json) and a PNG beside it.
 Time to a true-return threshold comes from training runs (`gwil_jax.run` logs), not from here.
 """
@@ -24,7 +30,7 @@ import time
 
 import jax
 
-from gwil_jax import demos, run
+from gwil_jax import demos, run, sharding
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 
@@ -58,6 +64,48 @@ def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
                 gw_fraction=gw_s / total, env_steps_per_s=steps / total)
 
 
+def measure_devices(cfg: GWILConfig, demo, seeds: int, devices: int, repeats: int) -> dict:
+    """Seconds of one full iteration with `devices` devices (see `gwil_jax.sharding`)."""
+    layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.sac.batch_size)
+    g = make_gwil(cfg, demo, split_batch=layout.split_batch())
+    state = layout.jit(jax.vmap(g.init))(layout.place(jax.random.split(jax.random.PRNGKey(0), seeds)))
+    state = state.replace(iteration=state.iteration + cfg.warmup_iterations)
+    iteration = layout.jit(jax.vmap(g.iteration))
+    total = _median_seconds(lambda s: iteration(s)[1], state, repeats=repeats)
+    steps = seeds * cfg.num_envs * cfg.episode_length
+    return dict(layout=layout.layout, iteration_s=total, env_steps_per_s=steps / total)
+
+
+def device_sweep(args, base, demo, device_counts):
+    envs0, seeds0 = int(args.num_envs.split(",")[0]), int(args.seeds.split(",")[0])
+    length, solver = int(args.episode_length.split(",")[0]), args.solver.split(",")[0]
+    rows = []
+    for scale in ("weak", "strong"):
+        for n in device_counts:
+            k = n if scale == "weak" else 1
+            num_envs = envs0 * k if args.scale_by == "episodes" else envs0
+            seeds = seeds0 * k if args.scale_by == "seeds" else seeds0
+            replay = max(base["replay_capacity"], num_envs * length)
+            cfg = GWILConfig(**dict(base, num_envs=num_envs, episode_length=length, solver=solver,
+                                    replay_capacity=replay))
+            row = dict(scale=scale, devices=n, num_envs=num_envs, seeds=seeds,
+                       **measure_devices(cfg, demo, seeds, n, args.repeats))
+            first = row if n == device_counts[0] else next(r for r in rows if r["scale"] == scale)
+            # weak: t(1) / t(n); strong: t(1) / (n t(n)), both relative to the first device count.
+            ratio = first["iteration_s"] / row["iteration_s"]
+            row["efficiency"] = ratio if scale == "weak" else ratio * first["devices"] / n
+            rows.append(row)
+            print(f"{scale:6s} devices={n} envs={num_envs} seeds={seeds} ({row['layout']}): "
+                  f"{row['iteration_s']:.3f} s/iteration, {row['env_steps_per_s']:,.0f} env steps/s, "
+                  f"efficiency {100 * row['efficiency']:.0f}%", flush=True)
+    print("\n| scaling | devices | envs | seeds | layout | s / iteration | env steps/s | efficiency |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['scale']} | {r['devices']} | {r['num_envs']} | {r['seeds']} | {r['layout']} | "
+              f"{r['iteration_s']:.3f} | {r['env_steps_per_s']:,.0f} | {100 * r['efficiency']:.0f}% |")
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -68,6 +116,9 @@ def main(argv=None):
     p.add_argument("--solver", default="cg,entropic")
     p.add_argument("--updates", type=int, help="SAC updates per iteration (default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--devices", help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
+    p.add_argument("--scale-by", choices=["episodes", "seeds"], default="episodes",
+                   help="what weak scaling multiplies by the device count")
     p.add_argument("--out", default="benchmarks/results/scaling.json")
     args = p.parse_args(argv)
 
@@ -85,6 +136,14 @@ def main(argv=None):
 
     device = jax.devices()[0].device_kind
     print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}; {args.pair}, preset {args.preset}")
+    if args.devices:
+        rows = device_sweep(args, base, demo, [int(v) for v in args.devices.split(",")])
+        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+        with open(args.out, "w") as f:
+            json.dump(dict(device=device, devices_available=len(jax.devices()), pair=args.pair, rows=rows), f,
+                      indent=1)
+        print(f"wrote {args.out}")
+        return
     rows = []
     for point in points:
         fields = {k: v for k, v in point.items() if k != "seeds"}

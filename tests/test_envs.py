@@ -50,14 +50,21 @@ def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
     np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=1e-4)
 
     actions = np.random.default_rng(0).uniform(-1, 1, size=(50, env.action_size))
-    ours, theirs, errors = [], [], []
+    ours, theirs, errors, obs, qpos = [], [], [], [], []
     for action in actions:
         ts = dm.step(action)
         state = step(state, jnp.asarray(action, jnp.float32))
         ours.append(float(state.reward)), theirs.append(ts.reward)
         errors.append(np.abs(dm.physics.data.qpos - np.asarray(state.pipeline_state.qpos)).max())
+        obs.append(np.asarray(state.obs)), qpos.append(np.asarray(state.pipeline_state.qpos))
     assert max(errors[:steps]) < qpos_tol, errors
     assert abs(sum(ours) - sum(theirs)) <= reward_rtol * max(abs(sum(theirs)), 1.0), (sum(ours), sum(theirs))
+    # Videos render demonstrations from their observations: that inverse must be exact (angles up
+    # to whole turns; the cheetah's unobserved root x is integrated, so only its other joints).
+    recovered = env.qpos_from_obs(np.stack(obs))
+    if recovered is not None:
+        diff = (recovered - np.stack(qpos))[:, 1:] if name == "cheetah_run" else recovered - np.stack(qpos)
+        np.testing.assert_allclose((diff + np.pi) % (2 * np.pi) - np.pi, 0.0, atol=1e-5)
     if steps == 50:  # same observation and reward as dm_control after the same steps
         np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=max(1e-4, 10 * qpos_tol))
 
@@ -113,6 +120,7 @@ def test_reflected_maze_is_the_mirror_image(mazes):
         action = _steer(a.obs, plain.waypoints)
         a, b = step_a(a, action), step_b(b, action * jnp.array([1.0, -1.0]))
         np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-4)
+        np.testing.assert_allclose(plain.qpos_from_obs(np.asarray(a.obs)[None])[0], a.pipeline_state.qpos)
         done, steps = float(a.done), steps + 1
     # Reaching the goal ends the episode, with the sparse reward, in both mazes at once.
     assert done == 1.0 and float(b.done) == 1.0, steps
@@ -154,17 +162,3 @@ def test_vmap_step_equals_single_steps_and_auto_reset():
     np.testing.assert_allclose(state.obs, first_obs, atol=1e-6)
     assert sorted(envs.names()) == envs.names() and "walker_run" in envs.names()
 
-
-@pytest.mark.parametrize("name", ["pendulum_swingup", "cartpole_swingup", "point_mass_maze"])
-def test_qpos_from_obs_recovers_the_joint_positions(name):
-    """The videos render demonstrations from their observations: the inverse must be exact
-    (angles up to whole turns)."""
-    task = envs.make(name)
-    state, step = jax.jit(task.reset)(jax.random.PRNGKey(2)), jax.jit(task.step)
-    obs, qpos = [], []
-    for i in range(20):
-        obs.append(np.asarray(state.obs)), qpos.append(np.asarray(state.pipeline_state.qpos))
-        state = step(state, np.full(task.action_size, 0.8 if i < 10 else -0.8, np.float32))
-    diff = task.qpos_from_obs(np.stack(obs)) - np.stack(qpos)
-    wrapped = (diff + np.pi) % (2 * np.pi) - np.pi
-    np.testing.assert_allclose(wrapped if name != "point_mass_maze" else diff, 0.0, atol=1e-5)

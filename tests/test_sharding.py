@@ -21,7 +21,8 @@ demo = demos.Demo(np.stack([np.cos(angle), np.sin(angle), np.gradient(angle, 0.0
                   np.clip(np.sin(3 * t), -1, 1)[:, None], np.zeros(40), {})
 
 def final(seeds, devices, num_envs):
-    cfg = GWILConfig(num_envs=num_envs, episode_length=40, subsample=2, updates_per_iteration=4,
+    # Pendulum imitating pendulum: the cheapest pair to compile; the layouts do not depend on it.
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=num_envs, episode_length=40, subsample=2, updates_per_iteration=4,
                      replay_capacity=4096, num_eval_envs=4, sac=sac.SACConfig(hidden=(32, 32), batch_size=16))
     layout = sharding.plan(devices, seeds, num_envs, cfg.sac.batch_size)
     g = make_gwil(cfg, demo, split_batch=layout.split_batch())
