@@ -66,7 +66,7 @@ def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
 
 def measure_devices(cfg: GWILConfig, demo, seeds: int, devices: int, repeats: int) -> dict:
     """Seconds of one full iteration with `devices` devices (see `gwil_jax.sharding`)."""
-    layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.sac.batch_size)
+    layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.num_eval_envs, cfg.sac.batch_size)
     g = make_gwil(cfg, demo, split_batch=layout.split_batch())
     state = layout.jit(jax.vmap(g.init))(layout.place(jax.random.split(jax.random.PRNGKey(0), seeds)))
     state = state.replace(iteration=state.iteration + cfg.warmup_iterations)

@@ -106,7 +106,7 @@ def config_from(args) -> GWILConfig:
 def compiled(cfg: GWILConfig, demo_path: str, seeds: int = 1, devices: Optional[int] = None):
     """The GWIL functions of a config, jitted and vmapped over seeds, laid out on `devices`."""
     try:
-        layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.sac.batch_size)
+        layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.num_eval_envs, cfg.sac.batch_size)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
     demo = demos.load(demo_path)

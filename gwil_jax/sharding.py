@@ -55,8 +55,10 @@ class Plan(NamedTuple):
         return lambda tree: jax.tree.map(lambda x: jax.lax.with_sharding_constraint(x, sharding), tree)
 
 
-def plan(num_devices: Optional[int], seeds: int, num_envs: int, batch_size: int) -> Plan:
-    """The layout for `num_devices` local devices (None: all of them); ValueError if it cannot split."""
+def plan(num_devices: Optional[int], seeds: int, *batch_sizes: int) -> Plan:
+    """The layout for `num_devices` local devices (None: all of them) of `seeds` seeds whose
+    step splits `batch_sizes` (episodes, evaluation episodes, SAC batch); ValueError if neither
+    the seeds nor every batch divides over the devices."""
     available = jax.local_devices() if jax.process_count() == 1 else jax.devices()
     n = len(available) if num_devices is None else num_devices
     if not 1 <= n <= len(available):
@@ -66,7 +68,7 @@ def plan(num_devices: Optional[int], seeds: int, num_envs: int, batch_size: int)
     mesh = Mesh(np.array(available[:n]), (AXIS,))
     if seeds % n == 0:
         return Plan("seeds", mesh)
-    if num_envs % n == 0 and batch_size % n == 0:
+    if all(size % n == 0 for size in batch_sizes):
         return Plan("episodes", mesh)
-    raise ValueError(f"{n} devices split neither the {seeds} seeds nor the {num_envs} episodes and "
-                     f"SAC batch of {batch_size}: use a multiple of {n}")
+    raise ValueError(f"{n} devices split neither the {seeds} seeds nor the batches {batch_sizes} (episodes, "
+                     f"evaluation episodes, SAC batch): use multiples of {n}")

@@ -22,9 +22,10 @@ demo = demos.Demo(np.stack([np.cos(angle), np.sin(angle), np.gradient(angle, 0.0
 
 def final(seeds, devices, num_envs):
     # Pendulum imitating pendulum: the cheapest pair to compile; the layouts do not depend on it.
-    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=num_envs, episode_length=40, subsample=2, updates_per_iteration=4,
-                     replay_capacity=4096, num_eval_envs=4, sac=sac.SACConfig(hidden=(32, 32), batch_size=16))
-    layout = sharding.plan(devices, seeds, num_envs, cfg.sac.batch_size)
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=num_envs,
+                     episode_length=40, subsample=2, updates_per_iteration=4, replay_capacity=4096,
+                     num_eval_envs=4, sac=sac.SACConfig(hidden=(32, 32), batch_size=16))
+    layout = sharding.plan(devices, seeds, num_envs, cfg.num_eval_envs, cfg.sac.batch_size)
     g = make_gwil(cfg, demo, split_batch=layout.split_batch())
     init, iteration = layout.jit(jax.vmap(g.init)), layout.jit(jax.vmap(g.iteration))
     state = init(layout.place(jax.random.split(jax.random.PRNGKey(0), seeds)))
@@ -60,6 +61,12 @@ same(a, single)
 layout, a, hlo = final(seeds=2, devices=4, num_envs=8)
 assert layout.layout == "episodes" and "all-reduce" in hlo
 same(a, single)
+# Neither 3 seeds nor 6 episodes split over 4 devices: refused, saying what to change.
+try:
+    sharding.plan(4, 3, 6, 4, 16)
+    raise SystemExit("an indivisible layout was accepted")
+except ValueError as e:
+    assert "multiples of 4" in str(e), e
 print("sharding ok")
 """
 
@@ -75,4 +82,4 @@ def test_a_device_count_that_splits_nothing_is_refused():
     from gwil_jax import sharding
 
     with pytest.raises(ValueError, match="between 1 and"):
-        sharding.plan(64, seeds=1, num_envs=8, batch_size=16)
+        sharding.plan(64, 1, 8, 4, 16)
