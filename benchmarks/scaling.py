@@ -44,13 +44,18 @@ def _median_seconds(fn, *args, repeats):
     return statistics.median(times)
 
 
+def _learning_state(cfg: GWILConfig, demo, seeds: int, layout: sharding.Plan):
+    """The GWIL functions laid out by `layout`, and a seed-stacked state past warm-up (so that
+    an iteration runs its SAC updates, which are skipped while warming up)."""
+    g = make_gwil(cfg, demo, split_batch=layout.split_batch())
+    keys = layout.place(jax.random.split(jax.random.PRNGKey(0), seeds))
+    state = layout.jit(jax.vmap(g.init))(keys)
+    return g, keys, state.replace(iteration=state.iteration + cfg.warmup_iterations)
+
+
 def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
     """Seconds of one full iteration and of its rollout and GW parts, `seeds` agents vmapped."""
-    g = make_gwil(cfg, demo)
-    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-    state = jax.jit(jax.vmap(g.init))(keys)
-    # Past warm-up, so that the SAC updates run (they are skipped while warming up).
-    state = state.replace(iteration=state.iteration + cfg.warmup_iterations)
+    g, keys, state = _learning_state(cfg, demo, seeds, sharding.plan(1, seeds))
     iteration = jax.jit(jax.vmap(g.iteration))
     rollout = jax.jit(jax.vmap(lambda actor, k: g.rollout(actor, k, cfg.num_envs)))
     episodes = rollout(state.agent.actor, keys)
@@ -67,9 +72,7 @@ def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
 def measure_devices(cfg: GWILConfig, demo, seeds: int, devices: int, repeats: int) -> dict:
     """Seconds of one full iteration with `devices` devices (see `gwil_jax.sharding`)."""
     layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.num_eval_envs, cfg.sac.batch_size)
-    g = make_gwil(cfg, demo, split_batch=layout.split_batch())
-    state = layout.jit(jax.vmap(g.init))(layout.place(jax.random.split(jax.random.PRNGKey(0), seeds)))
-    state = state.replace(iteration=state.iteration + cfg.warmup_iterations)
+    g, _, state = _learning_state(cfg, demo, seeds, layout)
     iteration = layout.jit(jax.vmap(g.iteration))
     total = _median_seconds(lambda s: iteration(s)[1], state, repeats=repeats)
     steps = seeds * cfg.num_envs * cfg.episode_length
@@ -127,13 +130,6 @@ def main(argv=None):
     base = dict(run.PRESETS[args.preset], expert_env=expert_env, agent_env=agent_env)
     if args.updates is not None:
         base["updates_per_iteration"] = args.updates
-    axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
-            "episode_length": [int(v) for v in args.episode_length.split(",")],
-            "seeds": [int(v) for v in args.seeds.split(",")],
-            "solver": args.solver.split(",")}
-    first = {axis: values[0] for axis, values in axes.items()}
-    points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
-
     device = jax.devices()[0].device_kind
     print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}; {args.pair}, preset {args.preset}")
     if args.devices:
@@ -144,6 +140,12 @@ def main(argv=None):
                       indent=1)
         print(f"wrote {args.out}")
         return
+    axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
+            "episode_length": [int(v) for v in args.episode_length.split(",")],
+            "seeds": [int(v) for v in args.seeds.split(",")],
+            "solver": args.solver.split(",")}
+    first = {axis: values[0] for axis, values in axes.items()}
+    points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
     rows = []
     for point in points:
         fields = {k: v for k, v in point.items() if k != "seeds"}

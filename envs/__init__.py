@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import functools
 import os
+from typing import Callable, Dict, List, Tuple
 
 # MuJoCo picks its OpenGL backend when first imported: without a display, offscreen rendering
 # (the videos) needs EGL, a GPU driver's or Mesa's. A user's own MUJOCO_GL wins.
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
     os.environ["MUJOCO_GL"] = "egl"
-from typing import Callable, Dict, List, Tuple
 
 from envs import base
 from envs.base import AS_SHIPPED, FAST, MJXSettings, Task

@@ -16,21 +16,24 @@ import numpy as np
 import envs
 from gwil_jax import policy as policy_lib
 
+def mjx_episode(act, reset, step, key, max_steps):
+    """One episode of a NumPy policy in an MJX task (`reset`, `step` jitted): the joint positions
+    (T, nq) of the states it acted in, and its undiscounted return."""
+    state, total, qpos = reset(key), 0.0, []
+    for _ in range(max_steps):
+        qpos.append(np.asarray(state.pipeline_state.qpos))
+        state = step(state, jnp.asarray(act(np.asarray(state.obs))))
+        total += float(state.reward)
+        if float(state.done):
+            break
+    return np.stack(qpos), total
 
 
 def mjx_returns(act, name, episodes, seed):
     env = envs.make(name)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
-    out = []
-    for ep in range(episodes):
-        state, total = reset(jax.random.PRNGKey(seed + ep)), 0.0
-        for _ in range(env.episode_length):
-            state = step(state, jnp.asarray(act(np.asarray(state.obs))))
-            total += float(state.reward)
-            if float(state.done):
-                break
-        out.append(total)
-    return out
+    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length)[1]
+            for ep in range(episodes)]
 
 
 def dm_control_returns(act, name, episodes, seed):

@@ -25,7 +25,7 @@ import envs
 from gwil_jax import gw, replay, sac
 from gwil_jax.demos import Demo
 from gwil_jax.replay import Transition
-from gwil_jax.train import sac_updates
+from gwil_jax.train import require_positive, sac_updates
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,10 +56,8 @@ class GWILConfig:
             raise ValueError(f"solver must be 'cg' or 'entropic', not {self.solver!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
-        for name in ("num_envs", "episode_length", "subsample", "updates_per_iteration", "num_iterations",
-                     "replay_capacity", "num_eval_envs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
+                                "num_iterations", "replay_capacity", "num_eval_envs"))
         if self.num_envs * self.episode_length > self.replay_capacity:
             raise ValueError("one iteration's episodes must fit in the replay buffer")
 
@@ -161,13 +159,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         pseudo, out = gw_rewards(ep)
         alive = ep["alive"]
         moments = merge_moments(state.reward_moments, pseudo, alive)
-        if cfg.normalize == "batch":
-            batch_moments = merge_moments(jnp.zeros(3), pseudo, alive)
-            mean, std = batch_moments[1], jnp.sqrt(batch_moments[2] / jnp.maximum(batch_moments[0], 1.0))
-        elif cfg.normalize == "buffer":
-            mean, std = moments[1], jnp.sqrt(moments[2] / jnp.maximum(moments[0], 1.0))
-        else:
+        if cfg.normalize == "none":
             mean, std = 0.0, 1.0
+        else:
+            count, mean, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
+            std = jnp.sqrt(m2 / jnp.maximum(count, 1.0))
         reward = (pseudo - mean) / jnp.maximum(std, 1e-8) * alive + cfg.external_reward_weight * ep["reward"]
         flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
         batch = Transition(flat(ep["obs"]), flat(ep["action"]), flat(reward), flat(1.0 - ep["done"]),

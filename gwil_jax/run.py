@@ -27,6 +27,7 @@ import numpy as np
 
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
+from gwil_jax.evaluate import mjx_episode
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 PAIRS = {
@@ -141,16 +142,10 @@ def _plot(rows, run_dir):
 def _video(run_dir: str, cfg: GWILConfig, demo_path: str) -> None:
     """agent_vs_expert.mp4: one deterministic episode of seed 0 beside the demonstration."""
     env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
-    act = policy.load(run_dir)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
-    state, qpos = reset(jax.random.PRNGKey(0)), []
-    for _ in range(cfg.episode_length):
-        qpos.append(np.asarray(state.pipeline_state.qpos))
-        state = step(state, act(state.obs))
-        if float(state.done):
-            break
+    qpos, _ = mjx_episode(policy.load(run_dir), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
+                          cfg.episode_length)
     try:
-        path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, np.stack(qpos), expert,
+        path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
                                          demos.load(demo_path).obs)
         print(f"video: {path}", file=sys.stderr)
     except video.VideoUnavailable as e:

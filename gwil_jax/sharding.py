@@ -30,21 +30,25 @@ class Plan(NamedTuple):
     layout: str  # "single", "seeds" or "episodes"
     mesh: Optional[Mesh]
 
+    @property
+    def spec(self) -> PartitionSpec:
+        """Where seed-stacked arrays live: split along the seeds, or replicated."""
+        return PartitionSpec(AXIS) if self.layout == "seeds" else PartitionSpec()
+
     def place(self, state: Any) -> Any:
         """Move a seed-stacked state to where this layout keeps it."""
         if self.mesh is None:
             return state
-        spec = PartitionSpec(AXIS) if self.layout == "seeds" else PartitionSpec()
-        return jax.device_put(state, NamedSharding(self.mesh, spec))
+        return jax.device_put(state, NamedSharding(self.mesh, self.spec))
 
     def jit(self, fn: Callable) -> Callable:
         """`jax.jit` of a seed-vmapped `fn` (every input and output seed-stacked), laid out."""
         if self.mesh is None:
             return jax.jit(fn)
         if self.layout == "seeds":
-            return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=PartitionSpec(AXIS),
-                                         out_specs=PartitionSpec(AXIS), check_vma=False))
-        return jax.jit(fn, out_shardings=NamedSharding(self.mesh, PartitionSpec()))
+            return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=self.spec, out_specs=self.spec,
+                                         check_vma=False))
+        return jax.jit(fn, out_shardings=NamedSharding(self.mesh, self.spec))
 
     def split_batch(self) -> Optional[Callable[[Any], Any]]:
         """For the "episodes" layout: a function that splits leading batch axes over the devices

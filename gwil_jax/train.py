@@ -30,6 +30,13 @@ from gwil_jax import replay, sac
 from gwil_jax.replay import Transition
 
 
+def require_positive(cfg, names) -> None:
+    """ValueError naming the first of `cfg`'s fields `names` that is below 1."""
+    for name in names:
+        if getattr(cfg, name) < 1:
+            raise ValueError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     """One SAC run on a task's own reward (the experts)."""
@@ -48,10 +55,8 @@ class TrainConfig:
     sac: sac.SACConfig = sac.SACConfig()
 
     def __post_init__(self):
-        for name in ("num_envs", "unroll_length", "action_repeat", "num_iterations", "replay_capacity",
-                     "num_eval_envs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        require_positive(self, ("num_envs", "unroll_length", "action_repeat", "num_iterations", "replay_capacity",
+                                "num_eval_envs"))
         if self.num_envs * self.unroll_length > self.replay_capacity:
             raise ValueError("one iteration's transitions must fit in the replay buffer")
 
