@@ -113,7 +113,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
     p.add_argument("--preset", default="gpu", choices=sorted(run.PRESETS), help="the base configuration")
-    p.add_argument("--num-envs", default="256,64,1024,4096", help="parallel episodes per seed")
+    p.add_argument("--num-envs", default="64,256,1024,4096", help="parallel episodes per seed")
     p.add_argument("--episode-length", default="1000,250,500")
     p.add_argument("--seeds", default="1,5")
     p.add_argument("--solver", default="cg,entropic")

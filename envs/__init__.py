@@ -9,13 +9,15 @@ A new task: one file per family defining a `base.Task` subclass, one line in `_R
 
 from __future__ import annotations
 
+import ctypes.util
 import functools
 import os
 from typing import Callable, Dict, List, Tuple
 
 # MuJoCo picks its OpenGL backend when first imported: without a display, offscreen rendering
-# (the videos) needs EGL, a GPU driver's or Mesa's. A user's own MUJOCO_GL wins.
-if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY"):
+# (the videos) needs EGL, a GPU driver's or Mesa's. Asking for EGL where libEGL is missing
+# would make `import mujoco` itself fail, so it is only chosen when found. A user's own MUJOCO_GL wins.
+if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("EGL"):
     os.environ["MUJOCO_GL"] = "egl"
 
 from envs import base

@@ -14,13 +14,22 @@ _COSINE_BOUND = float(jnp.cos(jnp.deg2rad(8.0)))
 
 
 class PendulumSwingup(base.Task):
+    """`start="random"`: dm_control's uniform initial angle (training); `start="down"`: hanging
+    at rest, so an episode is a whole swing-up (the demonstration GWIL imitates: a random start
+    near upright would show the agent a trajectory that never leaves its final pose)."""
+
     episode_length = 1000  # 20 s at dt 0.02
 
-    def __init__(self, settings: base.MJXSettings = base.AS_SHIPPED):
+    def __init__(self, settings: base.MJXSettings = base.AS_SHIPPED, start: str = "random"):
+        if start not in ("random", "down"):
+            raise ValueError(f"start must be 'random' or 'down', not {start!r}")
         super().__init__(base.load_dm_control("pendulum", settings), n_frames=1)
         self._pole = self.mj_model.body("pole").id
+        self._start = start
 
     def initial_state(self, rng):
+        if self._start == "down":
+            return jnp.full((1,), jnp.pi), jnp.zeros(1)
         qpos = jax.random.uniform(rng, (1,), minval=-jnp.pi, maxval=jnp.pi)
         return qpos, jnp.zeros(1)
 

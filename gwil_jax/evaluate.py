@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -16,23 +17,39 @@ import numpy as np
 import envs
 from gwil_jax import policy as policy_lib
 
-def mjx_episode(act, reset, step, key, max_steps):
-    """One episode of a NumPy policy in an MJX task (`reset`, `step` jitted): the joint positions
-    (T, nq) of the states it acted in, and its undiscounted return."""
-    state, total, qpos = reset(key), 0.0, []
+
+class Episode(NamedTuple):
+    """One episode, step by step: the states acted in and what was done there."""
+
+    qpos: np.ndarray  # (T, nq) joint positions
+    obs: np.ndarray  # (T, d_obs)
+    action: np.ndarray  # (T, d_act)
+    reward: np.ndarray  # (T,) reward of each step's transition
+
+    @property
+    def total(self) -> float:
+        return float(self.reward.sum())
+
+
+def mjx_episode(act, reset, step, key, max_steps) -> Episode:
+    """One episode of a NumPy policy in an MJX task (`reset`, `step` jitted), until the task
+    ends it or `max_steps`."""
+    state, rows = reset(key), []
     for _ in range(max_steps):
-        qpos.append(np.asarray(state.pipeline_state.qpos))
-        state = step(state, jnp.asarray(act(np.asarray(state.obs))))
-        total += float(state.reward)
+        action = np.asarray(act(np.asarray(state.obs)))
+        rows.append((np.asarray(state.pipeline_state.qpos), np.asarray(state.obs), action))
+        state = step(state, jnp.asarray(action))
+        rows[-1] += (float(state.reward),)
         if float(state.done):
             break
-    return np.stack(qpos), total
+    qpos, obs, action, reward = (np.stack(x) for x in zip(*rows))
+    return Episode(qpos, obs, action, reward.astype(np.float32))
 
 
 def mjx_returns(act, name, episodes, seed):
     env = envs.make(name)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
-    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length)[1]
+    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length).total
             for ep in range(episodes)]
 
 

@@ -48,15 +48,18 @@ class GWOutput(NamedTuple):
     converged: jax.Array
 
 
-def pairwise_distances(x: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:
+def pairwise_distances(x: jax.Array, mask: Optional[jax.Array] = None,
+                       scale: Optional[float | jax.Array] = None) -> jax.Array:
     """Euclidean distances between the rows of `x`, divided by their max over valid pairs.
 
     Args:
       x: (T, d) features (e.g. state-action vectors of one episode).
       mask: optional (T,) bool, True on valid steps of a padded episode.
+      scale: divide by this (> 0) instead of the max, e.g. another trajectory's max distance,
+        so that the size of this one counts (dividing by its own max makes GW blind to scale).
     Returns:
       (T, T) symmetric, zero diagonal, max 1 over valid pairs (all zeros if every valid point
-      coincides); zero on rows and columns of padded steps.
+      coincides; with `scale`, max = own max / scale); zero on rows and columns of padded steps.
     """
     chex.assert_rank(x, 2)
     x = x.astype(jnp.float32)
@@ -72,6 +75,8 @@ def pairwise_distances(x: jax.Array, mask: Optional[jax.Array] = None) -> jax.Ar
     d2 = jnp.maximum(sq[:, None] + sq[None, :] - 2.0 * gram, 0.0)
     valid = mask[:, None] & mask[None, :] & ~jnp.eye(x.shape[0], dtype=bool)
     d = jnp.where(valid, jnp.sqrt(jnp.where(valid, d2, 1.0)), 0.0)
+    if scale is not None:
+        return d / scale
     dmax = jnp.max(d)
     return d / jnp.where(dmax > 0, dmax, 1.0)
 

@@ -28,6 +28,18 @@ from gwil_jax.replay import Transition
 from gwil_jax.train import require_positive, sac_updates
 
 
+MEASURES = ("uniform", "ramp")
+
+
+def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
+    """(T,) probability weights of a trajectory's steps, zero where `mask` (T,) is False:
+    "uniform" over valid steps, or "ramp": ∝ 1, 2, …, T (step index + 1)."""
+    w = mask.astype(jnp.float32)
+    if kind == "ramp":
+        w = w * jnp.arange(1, mask.shape[-1] + 1, dtype=jnp.float32)
+    return w / jnp.maximum(w.sum(-1, keepdims=True), 1e-30)
+
+
 @dataclasses.dataclass(frozen=True)
 class GWILConfig:
     expert_env: str = "pendulum_swingup"
@@ -37,6 +49,14 @@ class GWILConfig:
     subsample: int = 4  # GW compares every k-th step of both trajectories
     state_only: bool = False
     solver: str = "cg"
+    # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
+    # index, so that where an episode ends up weighs most; uniform mass cannot tell a trajectory
+    # from its time reversal (a swing-up from "rest, then swing": experiments/gw_alignment.py).
+    measure: str = "uniform"
+    # Distances of each trajectory divided by "own" max (the paper's: GW then cannot tell a
+    # trajectory from a shrunk copy of it, e.g. a maze path that stops short), or by the "expert"
+    # demo's max for both (the agent's scale counts; for domains whose features share units).
+    distance_scale: str = "own"
     solver_iters: int = 40
     sinkhorn_iters: int = 50
     # How pseudo-rewards are z-scored when inserted: "buffer": with the running mean/std of every
@@ -54,6 +74,10 @@ class GWILConfig:
     def __post_init__(self):
         if self.solver not in ("cg", "entropic"):
             raise ValueError(f"solver must be 'cg' or 'entropic', not {self.solver!r}")
+        if self.distance_scale not in ("own", "expert"):
+            raise ValueError(f"distance_scale must be 'own' or 'expert', not {self.distance_scale!r}")
+        if self.measure not in MEASURES:
+            raise ValueError(f"measure must be one of {MEASURES}, not {self.measure!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
@@ -113,11 +137,14 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     expert = envs.make(cfg.expert_env)
     x_e = jnp.asarray(expert_features(demo, expert, cfg))
     C_e = gw.pairwise_distances(x_e)
+    agent_scale = (jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12)
+                   if cfg.distance_scale == "expert" else None)
+    a = trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure)
     agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
     T, k = cfg.episode_length, cfg.subsample
-    solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
+    solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
                                              sinkhorn_iters=cfg.sinkhorn_iters))
-    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, b=b))
+    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b))
 
     def init(key):
         k_agent, key = jax.random.split(key)
@@ -142,13 +169,19 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
     def gw_rewards(ep):
-        """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes."""
+        """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes.
+
+        Agent step j gets its share of -GW² divided by its mass b_j, times the mean mass: with
+        the uniform measure exactly the paper's reward (Σ_j r_j = -GW²); with the ramp, late steps
+        are not penalised more for their larger mass (SAC does not observe time)."""
         feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, ::k]
         mask = ep["alive"][:, ::k] > 0
-        C_a = jax.vmap(gw.pairwise_distances)(feats, mask)
-        b = mask / jnp.maximum(mask.sum(1, keepdims=True), 1)
+        C_a = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=agent_scale))(feats, mask)
+        b = trajectory_measure(mask, cfg.measure)
         out = solve(C_a, b)
         r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
+        mean_mass = 1.0 / jnp.maximum(mask.sum(1, keepdims=True), 1)
+        r = jnp.where(mask, r * mean_mass / jnp.where(mask, b, 1.0), 0.0)
         r = jnp.repeat(r, k, axis=1)[:, :T] / k
         return r * ep["alive"], out
 

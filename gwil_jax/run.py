@@ -39,8 +39,10 @@ PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
     "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=80, num_eval_envs=4,
                 replay_capacity=200_000, sac=sac.SACConfig(batch_size=256)),
-    "gpu": dict(num_envs=256, subsample=4, updates_per_iteration=1024, num_iterations=200, num_eval_envs=16,
-                replay_capacity=2_000_000, sac=sac.SACConfig(batch_size=1024)),
+    # One H100: 1000-step rollouts are latency-bound, so few episodes per iteration and many
+    # updates (the SAC step, not the simulator, sets the pace).
+    "gpu": dict(num_envs=64, subsample=4, updates_per_iteration=1024, num_iterations=400, num_eval_envs=16,
+                replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
 }
 
 
@@ -59,6 +61,10 @@ def parse(argv):
     p.add_argument("--subsample", type=int, help="GW on every k-th step")
     p.add_argument("--updates-per-iteration", type=int)
     p.add_argument("--solver", choices=["cg", "entropic"])
+    p.add_argument("--measure", choices=["uniform", "ramp"], help="mass of each step in GW: uniform (the paper) "
+                                                                     "or ramp (∝ step index: later steps weigh more)")
+    p.add_argument("--distance-scale", choices=["own", "expert"],
+                   help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
     p.add_argument("--state-only", action="store_true", help="compare states only (default: state-action)")
     p.add_argument("--normalize", choices=["buffer", "batch", "none"])
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
@@ -93,7 +99,8 @@ def config_from(args) -> GWILConfig:
     kw = dict(PRESETS[preset], expert_env=expert_env, agent_env=agent_env, state_only=args.state_only)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
-                        ("solver", "solver"), ("normalize", "normalize"),
+                        ("solver", "solver"), ("normalize", "normalize"), ("measure", "measure"),
+                        ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight")):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
@@ -142,8 +149,8 @@ def _plot(rows, run_dir):
 def _video(run_dir: str, cfg: GWILConfig, demo_path: str) -> None:
     """agent_vs_expert.mp4: one deterministic episode of seed 0 beside the demonstration."""
     env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
-    qpos, _ = mjx_episode(policy.load(run_dir), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
-                          cfg.episode_length)
+    qpos = mjx_episode(policy.load(run_dir), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
+                       cfg.episode_length).qpos
     try:
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
                                          demos.load(demo_path).obs)

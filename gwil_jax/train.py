@@ -43,6 +43,7 @@ class TrainConfig:
 
     env: str = "cartpole_swingup"
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()  # task constructor arguments, e.g. (("reward", "dense"),)
+    demo_env_kwargs: Tuple[Tuple[str, Any], ...] = ()  # changes to env_kwargs for the recorded demo only
     num_envs: int = 256
     unroll_length: int = 1  # policy steps per env per iteration
     action_repeat: int = 1  # task steps per policy step (rewards summed), brax's wrapper
@@ -115,6 +116,7 @@ def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
     train_env = brax_training.wrap(env, episode_length=length, action_repeat=repeat)
     eval_env = brax_training.EpisodeWrapper(brax_training.VmapWrapper(env), length, repeat)
     policy_steps = -(-length // repeat)
+    demo_env = envs.make(cfg.env, **dict(cfg.env_kwargs + cfg.demo_env_kwargs)) if cfg.demo_env_kwargs else env
     agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
 
     def init(key):
@@ -174,16 +176,16 @@ def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
         return {"eval/return": ret.mean(), "eval/terminated": ended.mean()}
 
     def record(state: TrainState, key):
-        """One deterministic episode of the raw task: obs (T, d_obs), action (T, d_act), reward,
-        done (T,); steps after the first done are marked by `valid` = False. Each policy action
-        is held for `action_repeat` task steps, every one of which is recorded."""
-        first = env.reset(key)
+        """One deterministic episode of the raw task (with `demo_env_kwargs`): obs (T, d_obs),
+        action (T, d_act), reward, done (T,); steps after the first done are marked by `valid` =
+        False. Each policy action is held for `action_repeat` task steps, all of them recorded."""
+        first = demo_env.reset(key)
 
         def one_step(carry, t):
             env_state, alive, held = carry
             fresh = agent.act(state.agent.actor, env_state.obs, deterministic=True)
             action = jnp.where(t % repeat == 0, fresh, held)
-            nxt = env.step(env_state, action)
+            nxt = demo_env.step(env_state, action)
             out = dict(obs=env_state.obs, action=action, reward=nxt.reward, valid=alive > 0)
             return (nxt, alive * (1.0 - nxt.done), action), out
 

@@ -22,7 +22,7 @@ from importlib import metadata
 import jax
 
 import envs
-from gwil_jax import checkpoint, cli, demos, sac, train
+from gwil_jax import checkpoint, cli, demos, policy, sac, train
 
 PRESETS = {
     # A smoke-sized run that finishes in minutes on 2 CPU cores (it will not make an expert).
@@ -34,8 +34,9 @@ PRESETS = {
 }
 # Per-task changes to any preset. The pendulum's reward is sparse (within 8 degrees of upright):
 # holding each action for 4 steps makes random exploration pump energy (as MuJoCo Playground does).
+# Its expert trains from dm_control's random angles, but its demonstration starts hanging down.
 # The mazes' experts learn from the dense corridor-progress reward (the sparse one is the test).
-TASK_DEFAULTS = {"pendulum_swingup": dict(action_repeat=4),
+TASK_DEFAULTS = {"pendulum_swingup": dict(action_repeat=4, demo_env_kwargs=(("start", "down"),)),
                  "point_mass_maze": dict(env_kwargs=(("reward", "dense"),)),
                  "point_mass_maze_reflected": dict(env_kwargs=(("reward", "dense"),))}
 
@@ -146,6 +147,7 @@ def run(args) -> dict:
             break
     bar.close()
     checkpoint.save(mgr, int(state.iteration), state)
+    policy.save(run_dir, state.agent.actor)  # the expert's actor alone, to re-record a demo from
     wall = time.time() - t0  # this run and the ones it resumed
     if scores is None:
         scores = {k: float(v) for k, v in evaluate(state, eval_key).items()}

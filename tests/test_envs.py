@@ -82,6 +82,11 @@ def test_initial_state_distributions_match_dm_control():
     pend = envs.make("pendulum_swingup")
     q = jax.vmap(lambda k: pend.initial_state(k)[0])(keys)
     assert float(q.min()) >= -np.pi and float(q.max()) < np.pi and float(q.std()) > 1.5
+    q, v = envs.make("pendulum_swingup", start="down").initial_state(keys[0])
+    np.testing.assert_allclose(np.asarray(q), [np.pi], rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(v), [0.0])
+    with pytest.raises(ValueError, match="start must be"):
+        envs.make("pendulum_swingup", start="up")
     cart = envs.make("cartpole_swingup")
     q, v = jax.vmap(cart.initial_state)(keys)
     np.testing.assert_allclose(q.mean(0), [0.0, np.pi], atol=3e-3)

@@ -109,3 +109,42 @@ def test_video_writer_writes_an_mp4_or_a_gif(tmp_path):
     frames[:, :, :20] = 255  # odd height: cropped to even for H.264
     path = video.write(str(tmp_path / "v.mp4"), frames, fps=10)
     assert os.path.getsize(path) > 0 and path.endswith((".mp4", ".gif"))
+
+
+def test_ramp_measure_tells_a_trajectory_from_its_time_reversal():
+    """Uniform mass makes GW blind to time order (the swing-up failure mode); the ramp is not."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import trajectory_measure
+
+    mask = jnp.asarray([True] * 5 + [False] * 3)
+    np.testing.assert_allclose(trajectory_measure(mask, "uniform"), [0.2] * 5 + [0] * 3, rtol=1e-6)
+    np.testing.assert_allclose(trajectory_measure(mask, "ramp"), [1 / 15, 2 / 15, 3 / 15, 4 / 15, 5 / 15, 0, 0, 0],
+                               rtol=1e-6)
+    t = np.linspace(0, 1, 40)
+    x = np.stack([np.cos(6 * t) * (1 - t), np.sin(6 * t) * (1 - t)], 1)  # a spiral into its centre
+    C, C_rev = gw.pairwise_distances(jnp.asarray(x)), gw.pairwise_distances(jnp.asarray(x[::-1].copy()))
+    full = jnp.ones(40, bool)
+    costs = {}
+    for kind in ("uniform", "ramp"):
+        w = trajectory_measure(full, kind)
+        costs[kind] = float(gw.solve(C, C_rev, a=w, b=w).cost)
+    assert costs["uniform"] < 1e-4 and costs["ramp"] > 100 * max(costs["uniform"], 1e-6), costs
+
+    cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu", "--measure", "ramp",
+                                     "--distance-scale", "expert"]))
+    assert (cfg.measure, cfg.distance_scale, cfg.normalize) == ("ramp", "expert", "buffer")
+    with pytest.raises(ValueError, match="measure must be"):
+        type(cfg)(measure="triangle")
+
+
+def test_expert_distance_scale_sees_a_shrunk_copy():
+    """Own-max scaling makes a shrunk copy of the expert path a perfect match; the expert's does not."""
+    from gwil_jax import gw
+
+    x = np.random.default_rng(0).normal(size=(30, 3)).cumsum(0)
+    C_e = gw.pairwise_distances(jnp.asarray(x))
+    expert_max = jnp.max(gw.pairwise_distances(jnp.asarray(x), scale=1.0))
+    shrunk = jnp.asarray(0.3 * x)
+    own = gw.solve(C_e, gw.pairwise_distances(shrunk)).cost
+    by_expert = gw.solve(C_e, gw.pairwise_distances(shrunk, scale=expert_max)).cost
+    assert float(own) < 1e-4 and float(by_expert) > 0.01, (float(own), float(by_expert))

@@ -70,6 +70,8 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     d = demos.load(demo)
     assert d.obs.shape == (20, 3) and d.action.shape == (20, 1) and d.reward.shape == (20,)
     assert d.meta["env"] == "pendulum_swingup" and d.meta["training_env_steps"] == 64
+    np.testing.assert_allclose(d.obs[0], [-1.0, 0.0, 0.0], atol=1e-6)  # the demo starts hanging down
+    assert os.path.isfile(os.path.join(whole, "policy.msgpack"))
     held = d.action.reshape(5, 4)  # every task step is recorded, each action held 4 steps
     np.testing.assert_array_equal(held, np.repeat(held[:, :1], 4, axis=1))
     assert len(np.unique(held[:, 0])) > 1

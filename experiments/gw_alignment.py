@@ -1,0 +1,106 @@
+"""Does the GW objective prefer the behaviour we want? Rank agent-domain trajectories by GW².
+
+GWIL can only be as good as its objective: if a trajectory that fails the agent's task is closer
+to the expert demo, in GW², than the agent domain's own expert, SAC will find that one. This
+rolls out candidate trajectories in the agent task and prints their GW² to the expert demo under
+each trajectory measure and feature choice, with their true returns:
+
+  - the agent domain's own expert demo (experiments/demos/<agent_env>.npz), if there is one;
+  - zero actions and uniform-random actions;
+  - the deterministic policy of every seed of each `--policy` run directory.
+
+    python experiments/gw_alignment.py --pair pendulum_cartpole \\
+        --policy experiments/policies/pendulum_cartpole-h100-uniform
+
+A variant is aligned when the agent-domain expert has the lowest GW² of all candidates.
+Writes JSON (default experiments/results/gw_alignment_<pair>.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import envs  # noqa: E402
+from gwil_jax import demos, gw, policy, run  # noqa: E402
+from gwil_jax.evaluate import mjx_episode  # noqa: E402
+from gwil_jax.gwil import MEASURES, GWILConfig, expert_features, trajectory_measure  # noqa: E402
+
+
+def candidates(agent_env: str, policy_dirs, seed: int):
+    """name → (obs (T, d_obs), action (T, d_act), true return)."""
+    env = envs.make(agent_env)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    key = jax.random.PRNGKey(seed)
+    out = {}
+    own = os.path.join("experiments", "demos", f"{agent_env}.npz")
+    if os.path.exists(own):
+        d = demos.load(own)
+        out["agent-domain expert demo"] = (d.obs, d.action, float(d.reward.sum()))
+    rng = np.random.default_rng(seed)
+    scripted = {"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
+                "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)}
+    for run_dir in policy_dirs:
+        seeds = json.load(open(os.path.join(run_dir, "config.json")))["seeds"]
+        for s in range(seeds):
+            scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = policy.load(run_dir, s)
+    for name, act in scripted.items():
+        ep = mjx_episode(act, reset, step, key, env.episode_length)
+        out[name] = (ep.obs, ep.action, ep.total)
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
+    p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
+    p.add_argument("--subsample", type=int, default=4, help="as the GPU preset")
+    p.add_argument("--distance-scale", choices=["own", "expert"], default="own")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out")
+    args = p.parse_args(argv)
+    expert_env, agent_env = run.PAIRS[args.pair]
+    demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+    trajs = candidates(agent_env, args.policy, args.seed)
+    solve = jax.jit(lambda C_e, C_a, a, b: gw.solve(C_e, C_a, a=a, b=b).cost)
+    variants = [(m, s) for m in MEASURES for s in (False, True)]
+    table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
+    for measure, state_only in variants:
+        cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
+                         state_only=state_only, measure=measure, distance_scale=args.distance_scale)
+        x_e = jnp.asarray(expert_features(demo, envs.make(expert_env), cfg))
+        C_e, a = gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), measure)
+        scale = jnp.max(gw.pairwise_distances(x_e, scale=1.0)) if args.distance_scale == "expert" else None
+        col = f"{measure}/{'state' if state_only else 'state-action'}"
+        for name, (obs, action, _) in trajs.items():
+            x_a = envs.make(agent_env).features(jnp.asarray(obs), jnp.asarray(action), state_only)[:: args.subsample]
+            b = trajectory_measure(jnp.ones(x_a.shape[0], bool), measure)
+            table[name][col] = float(solve(C_e, gw.pairwise_distances(x_a, scale=scale), a, b))
+    cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
+    print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps), every {args.subsample}th step, distances "
+          f"scaled by the {args.distance_scale} max; lowest per column *")
+    print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
+    best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
+    for name, row in table.items():
+        cells = " ".join(f"{row[c]:19.4f}{'*' if best[c] == name else ' '}" for c in cols)
+        print(f"{name:44s} {row['true_return']:7.0f} {cells}")
+    aligned = {c: best[c] == "agent-domain expert demo" for c in cols}
+    print("aligned (the agent-domain expert is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
+    out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    with open(out, "w") as f:
+        json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample,
+                   "distance_scale": args.distance_scale, "table": table,
+                   "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
