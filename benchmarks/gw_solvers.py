@@ -26,9 +26,12 @@ import numpy as np
 
 from gwil_jax import gw
 
-# Our solver budgets: the default, and a cheaper one that trades GW² for time.
+# Our solver budgets and linear steps: the default, its log-domain and bfloat16-kernel variants,
+# and a cheaper budget that trades GW² for time.
 OURS = {
     "cg": dict(method="cg"),
+    "cg-log": dict(method="cg", sinkhorn="log"),  # the log-domain Sinkhorn (the default until stop 3)
+    "cg-bf16": dict(method="cg", kernel_dtype=jnp.bfloat16),
     "cg-fast": dict(method="cg", max_iters=20, sinkhorn_iters=25),
     "entropic": dict(method="entropic"),
 }

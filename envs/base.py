@@ -63,7 +63,11 @@ def load_model(
         spec.option.ls_iterations = settings.ls_iterations
     if edit is not None:
         edit(spec)
-    model = spec.compile()
+    with warnings.catch_warnings():
+        # dm_control's cheetah.xml sets `settotalmass`, which MuJoCo 4 deprecates; the model is
+        # dm_control's own, so the warning is not actionable here.
+        warnings.filterwarnings("ignore", message="compiler attribute 'settotalmass' is deprecated")
+        model = spec.compile()
     if settings.floor_contacts_only:
         # The floor (world body geoms) collides with everything, bodies never with each other.
         world = model.geom_bodyid == 0
