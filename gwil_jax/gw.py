@@ -160,8 +160,7 @@ def _sinkhorn_kernel(G, a, b, log_a, f, g, eps, n_iters, block, dtype):
     """
     tiny = jnp.finfo(jnp.float32).tiny
 
-    def absorb(_, fg):
-        f, g = fg
+    def absorb(f, g, iters):
         f = eps * (log_a - jax.nn.logsumexp((g[None, :] - G) / eps, axis=1))
         K = jnp.exp((f[:, None] + g[None, :] - G) / eps).astype(dtype)
 
@@ -173,11 +172,15 @@ def _sinkhorn_kernel(G, a, b, log_a, f, g, eps, n_iters, block, dtype):
             u = a / jnp.maximum(jnp.sum(K * v[None, :], axis=1, dtype=jnp.float32), tiny)
             return u, v
 
-        u, v = lax.fori_loop(0, block, scale, (jnp.ones_like(f), jnp.ones_like(g)))
+        u, v = lax.fori_loop(0, iters, scale, (jnp.ones_like(f), jnp.ones_like(g)))
         # Zero mass (padding) gives u = 0: its dual stays -inf, as in the log domain.
         return f + eps * jnp.log(u), g + eps * jnp.log(v)
 
-    f, g = lax.fori_loop(0, max(n_iters // block, 1), absorb, (f, g))
+    # `n_iters` iterations in all: full blocks, then one shorter block for the remainder.
+    full, rest = divmod(n_iters, block)
+    f, g = lax.fori_loop(0, full, lambda _, fg: absorb(*fg, block), (f, g))
+    if rest:
+        f, g = absorb(f, g, rest)
     P = jnp.exp((f[:, None] + g[None, :] - G) / eps)
     return f, g, P
 
