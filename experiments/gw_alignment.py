@@ -30,9 +30,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import envs  # noqa: E402
-from gwil_jax import demos, gw, policy, run  # noqa: E402
+from gwil_jax import demos, policy, run  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
-from gwil_jax.gwil import MEASURES, GWILConfig, expert_features, trajectory_measure  # noqa: E402
+from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil  # noqa: E402
 
 
 def candidates(agent_env: str, policy_dirs, seed: int):
@@ -58,6 +58,14 @@ def candidates(agent_env: str, policy_dirs, seed: int):
     return out
 
 
+def as_episode(obs, action, length: int):
+    """One trajectory as the batch of one episode that `GWIL.gw_rewards` takes, padded to `length`."""
+    alive = np.arange(length) < len(obs)
+    pad = lambda x: np.concatenate([x, np.zeros((length - len(x),) + x.shape[1:], x.dtype)])[None]  # noqa: E731
+    return {"obs": jnp.asarray(pad(obs), jnp.float32), "action": jnp.asarray(pad(action), jnp.float32),
+            "alive": jnp.asarray(alive[None], jnp.float32)}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -70,20 +78,16 @@ def main(argv=None):
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     trajs = candidates(agent_env, args.policy, args.seed)
-    solve = jax.jit(lambda C_e, C_a, a, b: gw.solve(C_e, C_a, a=a, b=b).cost)
     variants = [(m, s) for m in MEASURES for s in (False, True)]
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
     for measure, state_only in variants:
+        # The GW problem exactly as the main job poses it (features, measure, distance scale).
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale)
-        x_e = jnp.asarray(expert_features(demo, envs.make(expert_env), cfg))
-        C_e, a = gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), measure)
-        scale = jnp.max(gw.pairwise_distances(x_e, scale=1.0)) if args.distance_scale == "expert" else None
+        gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         for name, (obs, action, _) in trajs.items():
-            x_a = envs.make(agent_env).features(jnp.asarray(obs), jnp.asarray(action), state_only)[:: args.subsample]
-            b = trajectory_measure(jnp.ones(x_a.shape[0], bool), measure)
-            table[name][col] = float(solve(C_e, gw.pairwise_distances(x_a, scale=scale), a, b))
+            table[name][col] = float(gw_of(as_episode(obs, action, cfg.episode_length)))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps), every {args.subsample}th step, distances "
           f"scaled by the {args.distance_scale} max; lowest per column *")
