@@ -53,6 +53,12 @@ def _learning_state(cfg: GWILConfig, demo, seeds: int, layout: sharding.Plan):
     return g, keys, state.replace(iteration=state.iteration + cfg.warmup_iterations)
 
 
+def _config(base: dict, **fields) -> GWILConfig:
+    """The base preset with `fields` changed, its replay buffer grown to hold one iteration."""
+    replay = max(base["replay_capacity"], fields["num_envs"] * fields["episode_length"])
+    return GWILConfig(**dict(base, **fields, replay_capacity=replay))
+
+
 def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
     """Seconds of one full iteration and of its rollout and GW parts, `seeds` agents vmapped."""
     g, keys, state = _learning_state(cfg, demo, seeds, sharding.plan(1, seeds))
@@ -88,9 +94,7 @@ def device_sweep(args, base, demo, device_counts):
             k = n if scale == "weak" else 1
             num_envs = envs0 * k if args.scale_by == "episodes" else envs0
             seeds = seeds0 * k if args.scale_by == "seeds" else seeds0
-            replay = max(base["replay_capacity"], num_envs * length)
-            cfg = GWILConfig(**dict(base, num_envs=num_envs, episode_length=length, solver=solver,
-                                    replay_capacity=replay))
+            cfg = _config(base, num_envs=num_envs, episode_length=length, solver=solver)
             row = dict(scale=scale, devices=n, num_envs=num_envs, seeds=seeds,
                        **measure_devices(cfg, demo, seeds, n, args.repeats))
             first = row if n == device_counts[0] else next(r for r in rows if r["scale"] == scale)
@@ -149,8 +153,7 @@ def main(argv=None):
     rows = []
     for point in points:
         fields = {k: v for k, v in point.items() if k != "seeds"}
-        replay = max(base["replay_capacity"], fields["num_envs"] * fields["episode_length"])
-        cfg = GWILConfig(**dict(base, **fields, replay_capacity=replay))
+        cfg = _config(base, **fields)
         row = dict(point, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
                    **measure(cfg, demo, point["seeds"], args.repeats))
         rows.append(row)
