@@ -36,10 +36,10 @@ def mjx_episode(act, reset, step, key, max_steps) -> Episode:
     ends it or `max_steps`."""
     state, rows = reset(key), []
     for _ in range(max_steps):
-        action = np.asarray(act(np.asarray(state.obs)))
-        rows.append((np.asarray(state.pipeline_state.qpos), np.asarray(state.obs), action))
+        qpos, obs = np.asarray(state.pipeline_state.qpos), np.asarray(state.obs)
+        action = np.asarray(act(obs))
         state = step(state, jnp.asarray(action))
-        rows[-1] += (float(state.reward),)
+        rows.append((qpos, obs, action, float(state.reward)))
         if float(state.done):
             break
     qpos, obs, action, reward = (np.stack(x) for x in zip(*rows))
