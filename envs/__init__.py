@@ -21,7 +21,7 @@ if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.ut
     os.environ["MUJOCO_GL"] = "egl"
 
 from envs import base
-from envs.base import AS_SHIPPED, FAST, MJXSettings, Task
+from envs.base import AS_SHIPPED, FAST, FEW_ITERATIONS, MJXSettings, Task
 from envs.cartpole import CartpoleSwingup
 from envs.cheetah import CheetahRun
 from envs.maze import PointMassMaze
@@ -62,4 +62,4 @@ def make(name: str, **kwargs) -> Task:
     return _REGISTRY[name](**kwargs)
 
 
-__all__ = ["AS_SHIPPED", "DM_CONTROL_NAMES", "FAST", "MJXSettings", "Task", "base", "make", "names"]
+__all__ = ["AS_SHIPPED", "DM_CONTROL_NAMES", "FAST", "FEW_ITERATIONS", "MJXSettings", "Task", "base", "make", "names"]

@@ -40,6 +40,9 @@ class MJXSettings:
 
 AS_SHIPPED = MJXSettings()
 FAST = MJXSettings(solver_iterations=4, ls_iterations=8, floor_contacts_only=True)
+# Few solver iterations, every contact kept: enough for a model with one or two active
+# constraints (the cartpole's rail limit converges within them).
+FEW_ITERATIONS = MJXSettings(solver_iterations=4, ls_iterations=8)
 
 
 def dm_control_suite_dir() -> str:

@@ -76,6 +76,26 @@ def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
     np.testing.assert_allclose(float(reward), dm.task.get_reward(dm.physics), atol=1e-4)
 
 
+def test_cartpole_rail_limit_matches_dm_control():
+    """The cartpole's default of 4 solver / 8 line-search iterations at its one constraint:
+    driven 0.16 past the rail's soft limit and back, it stays on dm_control's trajectory."""
+    env, init, step = _compiled("cartpole_swingup", None)
+    assert env.mj_model.opt.iterations == 4
+    dm = suite.load("cartpole", "swingup", task_kwargs={"random": 1})
+    dm.reset()
+    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
+    state = State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+    errors, cart = [], []
+    for t in range(200):
+        action = np.array([1.0 if t < 120 else -1.0])
+        dm.step(action)
+        state = step(state, jnp.asarray(action, jnp.float32))
+        errors.append(np.abs(dm.physics.data.qpos - np.asarray(state.pipeline_state.qpos)).max())
+        cart.append(dm.physics.data.qpos[0])
+    assert max(cart) > 1.9  # the limit (1.8) was active
+    assert max(errors) < 5e-4, max(errors)  # measured 6.5e-5, the same as with 100 / 50
+
+
 def test_initial_state_distributions_match_dm_control():
     """Same marginal ranges as dm_control's initialize_episode (pendulum, cartpole)."""
     keys = jax.random.split(jax.random.PRNGKey(0), 256)
