@@ -1,6 +1,9 @@
-"""Run a learned policy on the agent task's true reward, in our MJX task or in dm_control's.
+"""Run a learned policy on its task's true reward, in our MJX task or in dm_control's.
 
     python -m gwil_jax.evaluate runs/pendulum_cartpole-… [--sim dm_control] [--episodes 5] [--seed 0]
+    python -m gwil_jax.evaluate runs/expert-cheetah_run-… --sim dm_control     # an expert's run
+
+Each action is held for the policy's `action_repeat` task steps, as in its training.
 """
 
 from __future__ import annotations
@@ -31,13 +34,14 @@ class Episode(NamedTuple):
         return float(self.reward.sum())
 
 
-def mjx_episode(act, reset, step, key, max_steps) -> Episode:
+def mjx_episode(act, reset, step, key, max_steps, action_repeat: int = 1) -> Episode:
     """One episode of a NumPy policy in an MJX task (`reset`, `step` jitted), until the task
-    ends it or `max_steps`."""
+    ends it or `max_steps` task steps; each action is held for `action_repeat` steps."""
     state, rows = reset(key), []
-    for _ in range(max_steps):
+    for t in range(max_steps):
         qpos, obs = np.asarray(state.pipeline_state.qpos), np.asarray(state.obs)
-        action = np.asarray(act(obs))
+        if t % action_repeat == 0:
+            action = np.asarray(act(obs))
         state = step(state, jnp.asarray(action))
         rows.append((qpos, obs, action, float(state.reward)))
         if float(state.done):
@@ -49,8 +53,8 @@ def mjx_episode(act, reset, step, key, max_steps) -> Episode:
 def mjx_returns(act, name, episodes, seed):
     env = envs.make(name)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
-    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length).total
-            for ep in range(episodes)]
+    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length,
+                        getattr(act, "action_repeat", 1)).total for ep in range(episodes)]
 
 
 def dm_control_returns(act, name, episodes, seed):
@@ -60,11 +64,13 @@ def dm_control_returns(act, name, episodes, seed):
 
     env = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": seed})
     out = []
+    repeat = getattr(act, "action_repeat", 1)
     for _ in range(episodes):
-        ts, total = env.reset(), 0.0
+        ts, total, t = env.reset(), 0.0, 0
         while not ts.last():
-            obs = np.concatenate([np.ravel(v) for v in ts.observation.values()])
-            ts = env.step(act(obs))
+            if t % repeat == 0:
+                action = act(np.concatenate([np.ravel(v) for v in ts.observation.values()]))
+            ts, t = env.step(action), t + 1
             total += ts.reward
         out.append(total)
     return out

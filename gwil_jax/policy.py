@@ -3,7 +3,8 @@
     act = gwil_jax.policy.load("runs/pendulum_cartpole-…")     # seed 0 of the run
     action = act(obs)                                           # (d_obs,) or (n, d_obs) → [-1, 1]
 
-`gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json`.
+`gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json`;
+`gwil_jax.train_expert` writes its one actor the same way, so an expert's run loads too.
 """
 
 from __future__ import annotations
@@ -31,23 +32,33 @@ def save(run_dir: str, actor_params) -> None:
 
 
 def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
-    """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`."""
+    """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`,
+    or of the expert of a `gwil_jax.train_expert` run (one seed).
+
+    The function carries `env_name` (the task it acts in) and `action_repeat` (task steps
+    each action is held for, as in training; 1 for GWIL agents)."""
     config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
     for path in (config_path, policy_path):
         if not os.path.isfile(path):
-            raise FileNotFoundError(f"{path} not found: is {run_dir} a gwil_jax.run directory?")
+            raise FileNotFoundError(f"{path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
     cfg = json.load(open(config_path))
-    if not 0 <= seed < cfg["seeds"]:
-        raise ValueError(f"seed {seed} out of range: the run trained {cfg['seeds']} seeds")
-    env = envs.make(cfg["agent_env"])
+    expert = "seeds" not in cfg  # train_expert's TrainConfig: one unstacked actor
+    seeds = 1 if expert else cfg["seeds"]
+    if not 0 <= seed < seeds:
+        raise ValueError(f"seed {seed} out of range: the run trained {seeds} seed(s)")
+    env_name = cfg["env"] if expert else cfg["agent_env"]
+    env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
     agent = sac.make_sac(env.observation_size, env.action_size, sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
-    template = jax.vmap(lambda k: agent.init(k).actor)(jax.random.split(jax.random.PRNGKey(0), cfg["seeds"]))
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    template = agent.init(keys[0]).actor if expert else jax.vmap(lambda k: agent.init(k).actor)(keys)
     params = flax.serialization.from_bytes(template, open(policy_path, "rb").read())
-    params = jax.tree.map(lambda x: x[seed], params)
+    if not expert:
+        params = jax.tree.map(lambda x: x[seed], params)
     act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))
 
     def policy(obs: np.ndarray) -> np.ndarray:
         return np.asarray(act(np.asarray(obs, np.float32)))
 
-    policy.env_name = cfg["agent_env"]
+    policy.env_name = env_name
+    policy.action_repeat = int(cfg.get("action_repeat", 1))
     return policy

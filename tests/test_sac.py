@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gwil_jax import checkpoint, demos, replay, sac, train_expert
+from gwil_jax import checkpoint, demos, policy, replay, sac, train_expert
 
 TINY = ["--env", "pendulum_swingup", "--preset", "cpu", "--iterations", "4", "--num-envs", "4",
         "--episode-length", "20", "--eval-every", "2", "--seed", "3"]
@@ -71,7 +71,10 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     assert d.obs.shape == (20, 3) and d.action.shape == (20, 1) and d.reward.shape == (20,)
     assert d.meta["env"] == "pendulum_swingup" and d.meta["training_env_steps"] == 64
     np.testing.assert_allclose(d.obs[0], [-1.0, 0.0, 0.0], atol=1e-6)  # the demo starts hanging down
-    assert os.path.isfile(os.path.join(whole, "policy.msgpack"))
+    # The saved expert loads as a plain policy that re-acts the demo's decisions (every 4th step).
+    act = policy.load(whole)
+    assert act.env_name == "pendulum_swingup" and act.action_repeat == 4
+    np.testing.assert_allclose(act(d.obs[::4]), d.action[::4], atol=1e-5)
     held = d.action.reshape(5, 4)  # every task step is recorded, each action held 4 steps
     np.testing.assert_array_equal(held, np.repeat(held[:, :1], 4, axis=1))
     assert len(np.unique(held[:, 0])) > 1
