@@ -24,7 +24,8 @@ class CartpoleSwingup(base.Task):
     episode_length = 1000  # 10 s at dt 0.01
 
     # The rail limit is the only constraint; 4 solver / 8 line-search iterations give the same
-    # trajectories bit for bit as the shipped 100 / 50 at the limit and step 3× faster.
+    # trajectories bit for bit as the shipped 100 / 50 at the limit and step 1.9-3.7× faster
+    # (2-core CPU, batch 8-320).
     def __init__(self, sparse: bool = False, settings: base.MJXSettings = base.FEW_ITERATIONS):
         super().__init__(base.load_dm_control("cartpole", settings), n_frames=1)
         self.sparse = sparse

@@ -54,7 +54,7 @@ def mjx_returns(act, name, episodes, seed):
     env = envs.make(name)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length,
-                        getattr(act, "action_repeat", 1)).total for ep in range(episodes)]
+                        act.action_repeat).total for ep in range(episodes)]
 
 
 def dm_control_returns(act, name, episodes, seed):
@@ -64,7 +64,7 @@ def dm_control_returns(act, name, episodes, seed):
 
     env = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": seed})
     out = []
-    repeat = getattr(act, "action_repeat", 1)
+    repeat = act.action_repeat
     for _ in range(episodes):
         ts, total, t = env.reset(), 0.0, 0
         while not ts.last():

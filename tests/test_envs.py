@@ -40,13 +40,18 @@ def _compiled(name, settings):
     return env, jax.jit(env.pipeline_init), jax.jit(env.step)
 
 
+def _state_at(env, init, dm):
+    """Our env state at dm_control's current physics state."""
+    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
+    return State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+
+
 @pytest.mark.parametrize("name,settings,steps,qpos_tol,reward_rtol", ROLLOUTS)
 def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
     env, init, step = _compiled(name, settings)
     dm = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": 1})
     ts = dm.reset()
-    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
-    state = State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+    state = _state_at(env, init, dm)
     np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=1e-4)
 
     actions = np.random.default_rng(0).uniform(-1, 1, size=(50, env.action_size))
@@ -83,8 +88,7 @@ def test_cartpole_rail_limit_matches_dm_control():
     assert env.mj_model.opt.iterations == 4
     dm = suite.load("cartpole", "swingup", task_kwargs={"random": 1})
     dm.reset()
-    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
-    state = State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+    state = _state_at(env, init, dm)
     errors, cart = [], []
     for t in range(200):
         action = np.array([1.0 if t < 120 else -1.0])
