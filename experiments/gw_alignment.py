@@ -5,7 +5,9 @@ to the expert demo, in GW², than the agent domain's own expert, SAC will find t
 rolls out candidate trajectories in the agent task and prints their GW² to the expert demo under
 each trajectory measure and feature choice, with their true returns:
 
-  - the agent domain's own expert demo (experiments/demos/<agent_env>.npz), if there is one;
+  - the agent domain's own expert demo (experiments/demos/<agent_env>.npz), if there is one,
+    and its actions replayed for the first 50 / 80 / 95 % of its steps, then zero actions
+    (progress part of the way: does GW² fall as a policy gets closer to the expert?);
   - zero actions and uniform-random actions;
   - the deterministic policy of every seed of each `--policy` run directory.
 
@@ -35,27 +37,50 @@ from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil  # noqa: E402
 
 
-def candidates(agent_env: str, policy_dirs, seed: int):
-    """name → (obs (T, d_obs), action (T, d_act), true return)."""
+def candidates(agent_env: str, policy_dirs, seed: int, length: int):
+    """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps."""
     env = envs.make(agent_env)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     key = jax.random.PRNGKey(seed)
     out = {}
     own = os.path.join("experiments", "demos", f"{agent_env}.npz")
+    scripted = {}
     if os.path.exists(own):
         d = demos.load(own)
         out["agent-domain expert demo"] = (d.obs, d.action, float(d.reward.sum()))
+        for part in PARTS:
+            scripted[f"expert's first {part:.0%}, then zero actions"] = replay_then_rest(d.action, part)
     rng = np.random.default_rng(seed)
-    scripted = {"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
-                "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)}
+    scripted.update({"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
+                     "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)})
     for run_dir in policy_dirs:
         seeds = json.load(open(os.path.join(run_dir, "config.json")))["seeds"]
         for s in range(seeds):
             scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = policy.load(run_dir, s)
     for name, act in scripted.items():
-        ep = mjx_episode(act, reset, step, key, env.episode_length)
+        ep = mjx_episode(act, reset, step, key, length)
         out[name] = (ep.obs, ep.action, ep.total)
+    for part in PARTS if os.path.exists(own) else ():
+        name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.obs))
+        if not np.allclose(out[name][0][:n], d.obs[:n], atol=1e-3):  # another start: not the expert's path
+            print(f"{agent_env} does not retrace its demo from this start: no '{name}'", file=sys.stderr)
+            del out[name]
     return out
+
+
+PARTS = (0.5, 0.8, 0.95)
+
+
+def replay_then_rest(actions: np.ndarray, part: float):
+    """A policy that plays `actions` (T, d_act) for the first `part` of them, then zeros: from a
+    fixed start (the maze) the expert's path cut short, the agent left to coast to rest."""
+    n, t = int(part * len(actions)), iter(range(10**9))
+
+    def act(obs):
+        i = next(t)
+        return actions[i] if i < n else np.zeros_like(actions[0])
+
+    return act
 
 
 def as_episode(obs, action, length: int):
@@ -72,24 +97,28 @@ def main(argv=None):
     p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
     p.add_argument("--subsample", type=int, default=4, help="as the GPU preset")
     p.add_argument("--distance-scale", choices=["own", "expert"], default="own")
+    p.add_argument("--episode-length", type=int, help="agent episodes' horizon (default: the task's)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out")
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
-    trajs = candidates(agent_env, args.policy, args.seed)
+    length = args.episode_length or envs.make(agent_env).episode_length
+    trajs = candidates(agent_env, args.policy, args.seed, length)
     variants = [(m, s) for m in MEASURES for s in (False, True)]
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
     for measure, state_only in variants:
         # The GW problem exactly as the main job poses it (features, measure, distance scale).
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
-                         state_only=state_only, measure=measure, distance_scale=args.distance_scale)
+                         state_only=state_only, measure=measure, distance_scale=args.distance_scale,
+                         episode_length=length)
         gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         for name, (obs, action, _) in trajs.items():
-            table[name][col] = float(gw_of(as_episode(obs, action, cfg.episode_length)))
+            table[name][col] = float(gw_of(as_episode(obs[:length], action[:length], length)))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
-    print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps), every {args.subsample}th step, distances "
+    print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step episodes, every "
+          f"{args.subsample}th step, distances "
           f"scaled by the {args.distance_scale} max; lowest per column *")
     print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
@@ -101,7 +130,7 @@ def main(argv=None):
     out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
-        json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample,
+        json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
                    "distance_scale": args.distance_scale, "table": table,
                    "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 

@@ -6,7 +6,7 @@ One jitted iteration (`make_gwil(cfg, demo).iteration`):
   3. solve GW against the expert for all episodes at once (`vmap(gw.solve)`), masked where an
      episode ended early;
   4. turn couplings into per-step pseudo-rewards (each subsampled step's reward is given to the
-     `subsample` steps it stands for), normalise, add `external_reward_weight` × task reward;
+     `subsample` steps it stands for), scale, add `external_reward_weight` × task reward;
   5. insert the transitions into the device replay buffer and take the SAC updates.
 The task's true reward is only logged (and used if `external_reward_weight` > 0).
 """
@@ -29,6 +29,7 @@ from gwil_jax.train import require_positive, sac_updates
 
 
 MEASURES = ("uniform", "ramp")
+STEP_REWARDS = ("distortion", "share")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
@@ -59,9 +60,19 @@ class GWILConfig:
     distance_scale: str = "own"
     solver_iters: int = 40
     sinkhorn_iters: int = 50
-    # How pseudo-rewards are z-scored when inserted: "buffer": with the running mean/std of every
-    # pseudo-reward inserted so far (the scale settles, so old and new transitions agree);
-    # "batch": over the iteration's own valid steps; "none": raw (they sum to -GW² per episode).
+    # What one agent step is paid. "distortion": the mean squared distortion of its matches (its
+    # share of -GW² over its mass; with the uniform measure T_A × the paper's reward), so every
+    # step costs on one scale whatever the episode's length, and an episode that ends early (the
+    # maze's goal) saves the steps it did not take. "share": its share of -GW² (the paper's
+    # reward, Σ_j r_j = -GW²), about GW² / T_A per step: at equal GW², a 1000-step episode that
+    # never arrives pays 4× less per step than one that arrives in 250, and under discounting
+    # can cost less in all. Episodes of one fixed length train alike under both (up to scale).
+    step_reward: str = "distortion"
+    # How pseudo-rewards are scaled when inserted: divided by the std of every pseudo-reward
+    # inserted so far ("buffer": the scale settles, so old and new transitions agree), or of the
+    # iteration's own valid steps ("batch"); "none": raw. Never centred: they stay ≤ 0, so that
+    # ending an episode never loses reward (with a mean subtracted, steps better than average pay
+    # > 0 and an agent learns to avoid the maze's goal to go on collecting them).
     normalize: str = "buffer"
     external_reward_weight: float = 0.0
     updates_per_iteration: int = 256
@@ -78,6 +89,8 @@ class GWILConfig:
             raise ValueError(f"distance_scale must be 'own' or 'expert', not {self.distance_scale!r}")
         if self.measure not in MEASURES:
             raise ValueError(f"measure must be one of {MEASURES}, not {self.measure!r}")
+        if self.step_reward not in STEP_REWARDS:
+            raise ValueError(f"step_reward must be one of {STEP_REWARDS}, not {self.step_reward!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
@@ -171,18 +184,21 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     def gw_rewards(ep):
         """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes.
 
-        Agent step j gets its share of -GW² divided by its mass b_j, times the mean mass: with
-        the uniform measure exactly the paper's reward (Σ_j r_j = -GW²); with the ramp, late steps
-        are not penalised more for their larger mass (SAC does not observe time)."""
+        Agent step j gets its share of -GW² divided by its mass b_j ("distortion"), times the mean
+        mass ("share": with the uniform measure exactly the paper's reward, Σ_j r_j = -GW²). Over
+        the mass, so that under the ramp late steps are not penalised more for their larger mass
+        (SAC does not observe time). A subsampled step's reward is spread over the k steps it
+        stands for, as a per-step rate."""
         feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, ::k]
         mask = ep["alive"][:, ::k] > 0
         C_a = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=agent_scale))(feats, mask)
         b = trajectory_measure(mask, cfg.measure)
         out = solve(C_a, b)
         r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
-        mean_mass = 1.0 / jnp.maximum(mask.sum(1, keepdims=True), 1)
-        r = jnp.where(mask, r * mean_mass / jnp.where(mask, b, 1.0), 0.0)
-        r = jnp.repeat(r, k, axis=1)[:, :T] / k
+        r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
+        if cfg.step_reward == "share":
+            r = r / jnp.maximum(mask.sum(1, keepdims=True), 1) / k
+        r = jnp.repeat(r, k, axis=1)[:, :T]
         return r * ep["alive"], out
 
     def iteration(state: GWILState):
@@ -193,11 +209,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         alive = ep["alive"]
         moments = merge_moments(state.reward_moments, pseudo, alive)
         if cfg.normalize == "none":
-            mean, std = 0.0, 1.0
+            std = 1.0
         else:
-            count, mean, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
-            std = jnp.sqrt(m2 / jnp.maximum(count, 1.0))
-        reward = (pseudo - mean) / jnp.maximum(std, 1e-8) * alive + cfg.external_reward_weight * ep["reward"]
+            count, _, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
+            std = jnp.maximum(jnp.sqrt(m2 / jnp.maximum(count, 1.0)), 1e-8)
+        reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
         flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
         batch = Transition(flat(ep["obs"]), flat(ep["action"]), flat(reward), flat(1.0 - ep["done"]),
                            flat(ep["next_obs"]), flat(alive))

@@ -66,7 +66,12 @@ def parse(argv):
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
     p.add_argument("--state-only", action="store_true", help="compare states only (default: state-action)")
-    p.add_argument("--normalize", choices=["buffer", "batch", "none"])
+    p.add_argument("--step-reward", choices=["distortion", "share"],
+                   help="a step's pseudo-reward: its mean squared distortion (default; every step costs alike "
+                        "whatever the episode's length) or its share of -GW² (the paper's: Σ_j r_j = -GW²)")
+    p.add_argument("--normalize", choices=["buffer", "batch", "none"],
+                   help="divide pseudo-rewards by the std of all inserted so far (default) or of the batch, "
+                        "or not at all; never centred")
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
@@ -99,8 +104,8 @@ def config_from(args) -> GWILConfig:
     kw = dict(PRESETS[preset], expert_env=expert_env, agent_env=agent_env, state_only=args.state_only)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
-                        ("solver", "solver"), ("normalize", "normalize"), ("measure", "measure"),
-                        ("distance_scale", "distance_scale"),
+                        ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
+                        ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight")):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)

@@ -44,7 +44,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert all(np.isfinite(r["gw2"]) and r["gw2"] > 0 for r in rows)
     assert len(rows[-1]["eval/true_return_per_seed"]) == 2
-    # pseudo-return is -GW² of the training episodes (summed rewards, subsample-averaged).
+    # pseudo-return: the training episodes' summed pseudo-rewards, -T_A × GW² (step_reward='distortion').
     assert rows[-1]["pseudo_return"] < 0
 
     # The learned policy as a plain NumPy function, run in our task and in dm_control's.
@@ -148,3 +148,27 @@ def test_expert_distance_scale_sees_a_shrunk_copy():
     own = gw.solve(C_e, gw.pairwise_distances(shrunk)).cost
     by_expert = gw.solve(C_e, gw.pairwise_distances(shrunk, scale=expert_max)).cost
     assert float(own) < 1e-4 and float(by_expert) > 0.01, (float(own), float(by_expert))
+
+
+def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_alike(demo_path):
+    """'share' is the paper's reward (Σ_j r_j = -GW²); 'distortion' is it over the step's mass, so an
+    episode that ends early is not paid more per step for being short. Both ≤ 0, zero after the end."""
+    import dataclasses
+
+    from gwil_jax.gwil import GWILConfig, make_gwil
+
+    cfg = GWILConfig(num_envs=2, episode_length=12, subsample=2, replay_capacity=100, step_reward="share")
+    rng = np.random.default_rng(0)
+    alive = np.ones((2, 12), np.float32)
+    alive[1, 8:] = 0.0  # the second episode ends after 8 steps
+    ep = {"obs": jnp.asarray(rng.normal(size=(2, 12, 5)), jnp.float32),
+          "action": jnp.asarray(rng.uniform(-1, 1, (2, 12, 1)), jnp.float32), "alive": jnp.asarray(alive)}
+    share, out = make_gwil(cfg, demos.load(demo_path)).gw_rewards(ep)
+    distortion, out_d = make_gwil(dataclasses.replace(cfg, step_reward="distortion"),
+                                  demos.load(demo_path)).gw_rewards(ep)
+    np.testing.assert_allclose(share.sum(1), -out.cost, rtol=1e-4)
+    np.testing.assert_allclose(out_d.cost, out.cost)
+    np.testing.assert_allclose(distortion, share * alive.sum(1, keepdims=True), rtol=1e-5, atol=1e-8)
+    assert np.all(np.asarray(distortion) <= 0) and np.all(np.asarray(distortion)[1, 8:] == 0)
+    with pytest.raises(ValueError, match="step_reward must be"):
+        GWILConfig(step_reward="mean")
