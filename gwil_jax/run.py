@@ -1,7 +1,8 @@
 """The main job: GWIL end to end — an agent in one domain imitates one expert demo from another.
 
     python -m gwil_jax.run --pair pendulum_cartpole          # preset by device (cpu/gpu)
-    python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected
+    python -m gwil_jax.run --pair maze_reflected              # with the pair's settings (PAIR_SETTINGS)
+    python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected  # without
     python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
@@ -35,6 +36,18 @@ PAIRS = {
     "maze_reflected": ("point_mass_maze", "point_mass_maze_reflected"),
     "cheetah_walker": ("cheetah_run", "walker_walk"),
 }
+# What a pair needs beyond the paper's settings (explicit flags still win). The maze compares
+# states with the ramp measure and the demo's distance scale over 300-step episodes: the one
+# variant found under which the expert's path cut short scores better the further it goes, and
+# better than random actions past half way (README, "The maze"); with uniform mass over 1000
+# steps, stopping short anywhere scores worse than flailing. Its rewards also need more SAC
+# updates per env step than the CPU preset's default gives.
+PAIR_SETTINGS = {
+    "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
+}
+PAIR_PRESETS = {
+    ("maze_reflected", "cpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250),
+}
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
     "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=80, num_eval_envs=4,
@@ -65,7 +78,8 @@ def parse(argv):
                                                                      "or ramp (∝ step index: later steps weigh more)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
-    p.add_argument("--state-only", action="store_true", help="compare states only (default: state-action)")
+    p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
+                   help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=["distortion", "share"],
                    help="a step's pseudo-reward: its mean squared distortion (default; every step costs alike "
                         "whatever the episode's length) or its share of -GW² (the paper's: Σ_j r_j = -GW²)")
@@ -101,7 +115,10 @@ def config_from(args) -> GWILConfig:
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be at least 1, got {args.seeds}")
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    kw = dict(PRESETS[preset], expert_env=expert_env, agent_env=agent_env, state_only=args.state_only)
+    kw = {**PRESETS[preset], **PAIR_PRESETS.get((args.pair, preset), {}), **PAIR_SETTINGS.get(args.pair, {}),
+          "expert_env": expert_env, "agent_env": agent_env}
+    if args.state_only is not None:
+        kw["state_only"] = args.state_only
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),

@@ -172,3 +172,27 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
     assert np.all(np.asarray(distortion) <= 0) and np.all(np.asarray(distortion)[1, 8:] == 0)
     with pytest.raises(ValueError, match="step_reward must be"):
         GWILConfig(step_reward="mean")
+
+
+def test_pair_settings_apply_under_flags():
+    """`--pair maze_reflected` brings the maze's settings; explicit flags win; other pairs keep the paper's."""
+    cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "cpu"]))
+    assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (True, "ramp", "expert", 300)
+    assert (cfg.num_envs, cfg.subsample, cfg.updates_per_iteration) == (4, 4, 600)
+    cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "gpu", "--no-state-only",
+                                     "--measure", "uniform", "--episode-length", "1000"]))
+    assert (cfg.state_only, cfg.measure, cfg.episode_length, cfg.num_envs) == (False, "uniform", 1000, 64)
+    cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu"]))
+    assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (False, "uniform", "own", 1000)
+
+
+def test_shipped_maze_policy_reaches_the_goal():
+    """The GWIL policy learned on the CPU with the maze's pair settings (README), in our MJX task."""
+    import jax
+
+    import envs
+
+    act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
+    env = envs.make("point_mass_maze_reflected")
+    ep = evaluate.mjx_episode(act, jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0), 300)
+    assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
