@@ -46,7 +46,10 @@ PAIR_SETTINGS = {
     "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
 }
 PAIR_PRESETS = {
+    # Reached the goal on 2 CPU cores from iteration 190 (README); 128 updates per iteration did not.
     ("maze_reflected", "cpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250),
+    # Not yet run: the CPU's 128 samples per env step (600 × 256 per 1200), at the GPU's batch of 1024.
+    ("maze_reflected", "gpu"): dict(num_envs=16, updates_per_iteration=600, num_iterations=300),
 }
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).

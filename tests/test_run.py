@@ -181,7 +181,7 @@ def test_pair_settings_apply_under_flags():
     assert (cfg.num_envs, cfg.subsample, cfg.updates_per_iteration) == (4, 4, 600)
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "gpu", "--no-state-only",
                                      "--measure", "uniform", "--episode-length", "1000"]))
-    assert (cfg.state_only, cfg.measure, cfg.episode_length, cfg.num_envs) == (False, "uniform", 1000, 64)
+    assert (cfg.state_only, cfg.measure, cfg.episode_length, cfg.num_envs) == (False, "uniform", 1000, 16)
     cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu"]))
     assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (False, "uniform", "own", 1000)
 
