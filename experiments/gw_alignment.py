@@ -21,6 +21,7 @@ Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -37,6 +38,21 @@ from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil  # noqa: E402
 
 
+PARTS = (0.5, 0.8, 0.95)
+
+
+def replay_then_rest(actions: np.ndarray, n: int):
+    """A policy that plays the first `n` of `actions` (T, d_act), one per call, then zeros: from a
+    fixed start (the maze) the expert's path cut short, the agent left to coast to rest."""
+    calls = itertools.count()
+
+    def act(obs):
+        i = next(calls)
+        return actions[i] if i < n else np.zeros_like(actions[0])
+
+    return act
+
+
 def candidates(agent_env: str, policy_dirs, seed: int, length: int):
     """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps."""
     env = envs.make(agent_env)
@@ -44,12 +60,13 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int):
     key = jax.random.PRNGKey(seed)
     out = {}
     own = os.path.join("experiments", "demos", f"{agent_env}.npz")
-    scripted = {}
+    scripted, cut_short = {}, {}  # name → the demo's steps the replay must retrace
     if os.path.exists(own):
         d = demos.load(own)
         out["agent-domain expert demo"] = (d.obs, d.action, float(d.reward.sum()))
         for part in PARTS:
-            scripted[f"expert's first {part:.0%}, then zero actions"] = replay_then_rest(d.action, part)
+            name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.action))
+            scripted[name], cut_short[name] = replay_then_rest(d.action, n), d.obs[:n]
     rng = np.random.default_rng(seed)
     scripted.update({"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
                      "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)})
@@ -60,27 +77,11 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int):
     for name, act in scripted.items():
         ep = mjx_episode(act, reset, step, key, length)
         out[name] = (ep.obs, ep.action, ep.total)
-    for part in PARTS if os.path.exists(own) else ():
-        name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.obs))
-        if not np.allclose(out[name][0][:n], d.obs[:n], atol=1e-3):  # another start: not the expert's path
+    for name, demo_obs in cut_short.items():
+        if not np.allclose(out[name][0][:len(demo_obs)], demo_obs, atol=1e-3):  # another start: not its path
             print(f"{agent_env} does not retrace its demo from this start: no '{name}'", file=sys.stderr)
             del out[name]
     return out
-
-
-PARTS = (0.5, 0.8, 0.95)
-
-
-def replay_then_rest(actions: np.ndarray, part: float):
-    """A policy that plays `actions` (T, d_act) for the first `part` of them, then zeros: from a
-    fixed start (the maze) the expert's path cut short, the agent left to coast to rest."""
-    n, t = int(part * len(actions)), iter(range(10**9))
-
-    def act(obs):
-        i = next(t)
-        return actions[i] if i < n else np.zeros_like(actions[0])
-
-    return act
 
 
 def as_episode(obs, action, length: int):

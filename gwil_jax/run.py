@@ -120,9 +120,8 @@ def config_from(args) -> GWILConfig:
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     kw = {**PRESETS[preset], **PAIR_PRESETS.get((args.pair, preset), {}), **PAIR_SETTINGS.get(args.pair, {}),
           "expert_env": expert_env, "agent_env": agent_env}
-    if args.state_only is not None:
-        kw["state_only"] = args.state_only
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
+                        ("state_only", "state_only"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),

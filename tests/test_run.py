@@ -163,9 +163,9 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
     alive[1, 8:] = 0.0  # the second episode ends after 8 steps
     ep = {"obs": jnp.asarray(rng.normal(size=(2, 12, 5)), jnp.float32),
           "action": jnp.asarray(rng.uniform(-1, 1, (2, 12, 1)), jnp.float32), "alive": jnp.asarray(alive)}
-    share, out = make_gwil(cfg, demos.load(demo_path)).gw_rewards(ep)
-    distortion, out_d = make_gwil(dataclasses.replace(cfg, step_reward="distortion"),
-                                  demos.load(demo_path)).gw_rewards(ep)
+    demo = demos.load(demo_path)
+    share, out = make_gwil(cfg, demo).gw_rewards(ep)
+    distortion, out_d = make_gwil(dataclasses.replace(cfg, step_reward="distortion"), demo).gw_rewards(ep)
     np.testing.assert_allclose(share.sum(1), -out.cost, rtol=1e-4)
     np.testing.assert_allclose(out_d.cost, out.cost)
     np.testing.assert_allclose(distortion, share * alive.sum(1, keepdims=True), rtol=1e-5, atol=1e-8)
