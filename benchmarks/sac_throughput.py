@@ -3,7 +3,7 @@
 Same task, networks (256-256 MLPs, LayerNorm in the critics), number of envs, batch size and
 update-to-data ratio (one env step of every env, then `--updates` gradient steps). Prints env
 steps/s and gradient updates/s side by side, with the ratio ours / brax, and writes JSON.
-Ours is timed after compiling; brax's `train` is timed whole at two lengths and differenced.
+Ours is timed after compiling; brax's by its own per-epoch `training/sps`, after its first epoch.
 
     python benchmarks/sac_throughput.py --env cartpole_swingup --num-envs 256 --updates 32 --batch 1024
     python benchmarks/sac_throughput.py --env pendulum_swingup --num-envs 8 --updates 2 --batch 64 \
@@ -58,29 +58,29 @@ def ours(args):
                 updates_per_s=args.iterations * args.updates / sec)
 
 
-def brax_sac(args):
-    """brax's `sac.train` timed whole, at two lengths: the difference is training alone
-    (compile, replay prefill and the one final evaluation are the same in both)."""
+def brax_sac(args, epochs: int = 3):
+    """brax's `sac.train` in one call of `epochs` training epochs of `--iterations` env steps of
+    all envs each, rated by brax's own `training/sps` (it times each epoch alone, evaluation
+    excluded); the first epoch holds the compile, so the rate is the mean of the others."""
     _shim_device_put_replicated()
     from brax.training.agents.sac import networks as brax_networks
     from brax.training.agents.sac import train as brax_train
 
     env = envs.make(args.env)
-
-    def seconds(iterations):
-        start = time.perf_counter()
-        brax_train.train(env, num_timesteps=iterations * args.num_envs, episode_length=env.episode_length,
-                         num_envs=args.num_envs, batch_size=args.batch, grad_updates_per_step=args.updates,
-                         num_evals=1, num_eval_envs=1, min_replay_size=args.batch, max_replay_size=args.replay,
-                         learning_rate=3e-4, discounting=0.99, seed=0,
-                         network_factory=functools.partial(brax_networks.make_sac_networks,
-                                                           q_network_layer_norm=True))  # as ours
-        return time.perf_counter() - start
-
-    short, long = args.iterations, 3 * args.iterations
-    sec = seconds(long) - seconds(short)
-    n = long - short
-    return dict(env_steps_per_s=n * args.num_envs / sec, updates_per_s=n * args.updates / sec)
+    sps = []
+    brax_train.train(env, num_timesteps=args.batch + epochs * args.iterations * args.num_envs,
+                     episode_length=env.episode_length, num_envs=args.num_envs, batch_size=args.batch,
+                     grad_updates_per_step=args.updates, num_evals=epochs + 1, num_eval_envs=1,
+                     min_replay_size=args.batch, max_replay_size=args.replay, learning_rate=3e-4,
+                     discounting=0.99, seed=0,
+                     network_factory=functools.partial(brax_networks.make_sac_networks,
+                                                       q_network_layer_norm=True),  # as ours
+                     progress_fn=lambda step, metrics: sps.append(float(metrics.get("training/sps", 0.0))))
+    timed = sps[2:]  # sps[0]: the evaluation before training; sps[1]: the epoch that compiled
+    if not timed:
+        raise RuntimeError(f"brax reported {len(sps)} progress calls; expected {epochs + 1}")
+    env_steps_per_s = sum(timed) / len(timed)
+    return dict(env_steps_per_s=env_steps_per_s, updates_per_s=env_steps_per_s * args.updates / args.num_envs)
 
 
 def main(argv=None):
@@ -93,9 +93,12 @@ def main(argv=None):
     p.add_argument("--replay", type=int, default=1_000_000)
     p.add_argument("--out", default="benchmarks/results/sac_throughput.json")
     args = p.parse_args(argv)
-    rows = {"gwil_jax": ours(args), "brax": brax_sac(args)}
     device = jax.devices()[0].device_kind
-    print(f"device: {device}; {args.env}, {args.num_envs} envs, batch {args.batch}, {args.updates} updates/step")
+    print(f"device: {device}; {args.env}, {args.num_envs} envs, batch {args.batch}, {args.updates} updates/step",
+          flush=True)
+    rows = {"gwil_jax": ours(args)}
+    print(f"gwil_jax: {rows['gwil_jax']['env_steps_per_s']:.0f} env steps/s", flush=True)
+    rows["brax"] = brax_sac(args)
     print("| trainer | env steps/s | updates/s |\n|---|---|---|")
     for name, r in rows.items():
         print(f"| {name} | {r['env_steps_per_s']:.0f} | {r['updates_per_s']:.0f} |")

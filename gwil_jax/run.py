@@ -8,7 +8,8 @@
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
 events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
 policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once (vmapped over
-the seed axis).
+the seed axis); the summary's `seed_by_gw2` names the one whose last evaluation has the lowest
+GW² to the demo (the video shows it), a choice made without the true reward.
 """
 
 from __future__ import annotations
@@ -48,8 +49,10 @@ PAIR_SETTINGS = {
 PAIR_PRESETS = {
     # Reached the goal on 2 CPU cores from iteration 190 (README); 128 updates per iteration did not.
     ("maze_reflected", "cpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250),
-    # Not yet run: the CPU's 128 samples per env step (600 × 256 per 1200), at the GPU's batch of 1024.
-    ("maze_reflected", "gpu"): dict(num_envs=16, updates_per_iteration=600, num_iterations=300),
+    # The CPU preset, with more iterations for a GPU's pace (~0.5 s each). Not yet run on a GPU; 16
+    # episodes with 600 updates of batch 1024 reached no goal on an H100 in 300 iterations (README).
+    ("maze_reflected", "gpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=600,
+                                    replay_capacity=200_000, sac=sac.SACConfig(batch_size=256)),
 }
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
@@ -170,10 +173,10 @@ def _plot(rows, run_dir):
     plt.close(fig)
 
 
-def _video(run_dir: str, cfg: GWILConfig, demo_path: str) -> None:
-    """agent_vs_expert.mp4: one deterministic episode of seed 0 beside the demonstration."""
+def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None:
+    """agent_vs_expert.mp4: one deterministic episode of `seed` beside the demonstration."""
     env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
-    qpos = mjx_episode(policy.load(run_dir), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
+    qpos = mjx_episode(policy.load(run_dir, seed), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
                        cfg.episode_length).qpos
     try:
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
@@ -229,6 +232,7 @@ def run(args) -> dict:
             row.update({k: float(np.mean(v)) for k, v in ev.items()})
             row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
             row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
+            row["eval/gw2_per_seed"] = [float(x) for x in ev["eval/gw2"]]
         rows.append(row)
         log.write(json.dumps(row) + "\n"), log.flush()
         if writer is not None:
@@ -253,13 +257,16 @@ def run(args) -> dict:
             w.writeheader()
             w.writerows([{k: r.get(k, "") for k in keys_} for r in rows])
         _plot(rows, run_dir)
-    if rows and not args.no_video:
-        _video(run_dir, cfg, demo_path)
     evals = [r for r in rows if "eval/gw2" in r]
+    # The imitation objective alone picks a seed (the true return is never looked at).
+    best = int(np.argmin(evals[-1]["eval/gw2_per_seed"])) if evals and "eval/gw2_per_seed" in evals[-1] else 0
+    if rows and not args.no_video:
+        _video(run_dir, cfg, demo_path, seed=best)
     summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
                "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
                "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
                "last_true_return": evals[-1]["eval/true_return"] if evals else None,
+               "seed_by_gw2": best,
                "seconds": rows[-1]["seconds"] if rows else 0.0,
                "device_layout": layout.layout, "devices": 1 if layout.mesh is None else layout.mesh.size}
     print(json.dumps(summary))

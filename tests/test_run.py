@@ -44,6 +44,9 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert all(np.isfinite(r["gw2"]) and r["gw2"] > 0 for r in rows)
     assert len(rows[-1]["eval/true_return_per_seed"]) == 2
+    # The seed the run names is the one of lowest last-evaluation GW² (chosen without the true reward).
+    assert summary["seed_by_gw2"] == int(np.argmin(rows[-1]["eval/gw2_per_seed"]))
+    np.testing.assert_allclose(np.mean(rows[-1]["eval/gw2_per_seed"]), rows[-1]["eval/gw2"], rtol=1e-6)
     # pseudo-return: the training episodes' summed pseudo-rewards, -T_A × GW² (step_reward='distortion').
     assert rows[-1]["pseudo_return"] < 0
 
@@ -181,7 +184,8 @@ def test_pair_settings_apply_under_flags():
     assert (cfg.num_envs, cfg.subsample, cfg.updates_per_iteration) == (4, 4, 600)
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "gpu", "--no-state-only",
                                      "--measure", "uniform", "--episode-length", "1000"]))
-    assert (cfg.state_only, cfg.measure, cfg.episode_length, cfg.num_envs) == (False, "uniform", 1000, 16)
+    assert (cfg.state_only, cfg.measure, cfg.episode_length) == (False, "uniform", 1000)
+    assert (cfg.num_envs, cfg.sac.batch_size, cfg.num_iterations, cfg.num_eval_envs) == (4, 256, 600, 16)
     cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu"]))
     assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (False, "uniform", "own", 1000)
 
