@@ -12,15 +12,19 @@ class UsageError(Exception):
     """Bad input from the user; reported as one line, exit status 2."""
 
 
-def check_run_dir(run_dir: str, config_json: str, resume: bool) -> None:
-    """A new run needs a new directory; `--resume` needs one started with the same config."""
+def check_run_dir(run_dir: str, config_json: str, resume: bool, extendable: tuple = ("num_iterations",)) -> None:
+    """A new run needs a new directory; `--resume` needs one started with the same config, up
+    to the `extendable` fields (a run may be resumed for more iterations than it first asked)."""
     config_path = os.path.join(run_dir, "config.json")
     if resume:
         if not os.path.isfile(config_path):
             raise UsageError(f"--resume: no run to resume in {run_dir}")
         with open(config_path) as f:
-            if json.dumps(json.load(f), sort_keys=True) != config_json:
-                raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+            old = json.load(f)
+        new = json.loads(config_json)
+        if {k: v for k, v in old.items() if k not in extendable} != {k: v for k, v in new.items()
+                                                                     if k not in extendable}:
+            raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
 

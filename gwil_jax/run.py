@@ -4,6 +4,7 @@
     python -m gwil_jax.run --pair maze_reflected              # with the pair's settings (PAIR_SETTINGS)
     python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected  # without
     python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
+    python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume --iterations 200  # train on
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
 events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
@@ -194,7 +195,9 @@ def run(args) -> dict:
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume)
-    g, layout, init, iteration, evaluate = compiled(cfg, demo_path, args.seeds, args.devices)  # validates first
+    # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
+    g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
+                                                    args.seeds, args.devices)  # validates first
     cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm

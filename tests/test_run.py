@@ -61,9 +61,12 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     with pytest.raises(ValueError, match="out of range"):
         policy.load(str(run_dir), seed=2)
 
-    # A different config cannot resume this run.
+    # Resuming may ask for more iterations (the same compiled step goes on); any other change is refused.
+    summary = run.main(tiny(demo_path, run_dir, "--iterations", "3", "--resume"))
+    assert summary["iterations"] == 3 and json.load(open(run_dir / "config.json"))["num_iterations"] == 3
+    assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == [1, 2, 3]
     with pytest.raises(SystemExit):
-        run.main(tiny(demo_path, run_dir, "--resume"))
+        run.main(tiny(demo_path, run_dir, "--iterations", "3", "--num-envs", "2", "--resume"))
     assert "another config" in capsys.readouterr().err
 
 
