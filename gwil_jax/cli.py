@@ -12,9 +12,13 @@ class UsageError(Exception):
     """Bad input from the user; reported as one line, exit status 2."""
 
 
-def check_run_dir(run_dir: str, config_json: str, resume: bool, extendable: tuple = ("num_iterations",)) -> None:
+# The one config field a resume may change: a run may be trained on for more iterations.
+RESUMABLE_CHANGES = ("num_iterations",)
+
+
+def check_run_dir(run_dir: str, config_json: str, resume: bool) -> None:
     """A new run needs a new directory; `--resume` needs one started with the same config, up
-    to the `extendable` fields (a run may be resumed for more iterations than it first asked)."""
+    to `RESUMABLE_CHANGES`."""
     config_path = os.path.join(run_dir, "config.json")
     if resume:
         if not os.path.isfile(config_path):
@@ -22,8 +26,8 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, extendable: tupl
         with open(config_path) as f:
             old = json.load(f)
         new = json.loads(config_json)
-        if {k: v for k, v in old.items() if k not in extendable} != {k: v for k, v in new.items()
-                                                                     if k not in extendable}:
+        kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
+        if kept(old) != kept(new):
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")

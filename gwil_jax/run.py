@@ -47,14 +47,6 @@ PAIRS = {
 PAIR_SETTINGS = {
     "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
 }
-PAIR_PRESETS = {
-    # Reached the goal on 2 CPU cores from iteration 190 (README); 128 updates per iteration did not.
-    ("maze_reflected", "cpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250),
-    # The CPU preset, with more iterations for a GPU's pace (~0.5 s each). Not yet run on a GPU; 16
-    # episodes with 600 updates of batch 1024 reached no goal on an H100 in 300 iterations (README).
-    ("maze_reflected", "gpu"): dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=600,
-                                    replay_capacity=200_000, sac=sac.SACConfig(batch_size=256)),
-}
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
     "cpu": dict(num_envs=8, subsample=10, updates_per_iteration=128, num_iterations=80, num_eval_envs=4,
@@ -63,6 +55,17 @@ PRESETS = {
     # updates (the SAC step, not the simulator, sets the pace).
     "gpu": dict(num_envs=64, subsample=4, updates_per_iteration=1024, num_iterations=400, num_eval_envs=16,
                 replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
+}
+
+# Reached the goal on 2 CPU cores from iteration 190 (README); 128 updates per iteration did not.
+_MAZE_CPU = dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250)
+PAIR_PRESETS = {
+    ("maze_reflected", "cpu"): _MAZE_CPU,
+    # The CPU preset (its replay and batch too), with more iterations for a GPU's pace (~0.5 s
+    # each). Not yet run on a GPU; 16 episodes with 600 updates of batch 1024 reached no goal on
+    # an H100 in 300 iterations (README).
+    ("maze_reflected", "gpu"): dict(_MAZE_CPU, num_iterations=600, replay_capacity=PRESETS["cpu"]["replay_capacity"],
+                                    sac=PRESETS["cpu"]["sac"]),
 }
 
 
