@@ -34,6 +34,9 @@ OURS = {
     "cg-bf16": dict(method="cg", kernel_dtype=jnp.bfloat16),
     "cg-fast": dict(method="cg", max_iters=20, sinkhorn_iters=25),
     "entropic": dict(method="entropic"),
+    # Solved on every 8th step, then spread along each block's diagonal (`gw.solve(coarsen=)`).
+    "cg-coarse8": dict(method="cg", coarsen=8, epsilon=1e-5, max_iters=60),
+    "cg-coarse8-bf16": dict(method="cg", coarsen=8, epsilon=1e-5, max_iters=60, kernel_dtype=jnp.bfloat16),
 }
 
 
@@ -90,12 +93,17 @@ def main(argv=None):
     parser.add_argument("--B", default="1,16,64,256", help="batch sizes, comma-separated")
     parser.add_argument("--pot-pairs", type=int, default=3, help="pairs per T solved by POT CG")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--solvers", default=",".join(OURS), help=f"ours to run, of {', '.join(OURS)}")
     parser.add_argument("--no-ott", action="store_true", help="skip OTT-JAX")
     parser.add_argument("--ott-epsilon", type=float, default=5e-3)
     parser.add_argument("--out", default="benchmarks/results/gw_solvers.json")
     args = parser.parse_args(argv)
     lengths = [int(t) for t in args.T.split(",")]
     batches = [int(b) for b in args.B.split(",")]
+    unknown = set(args.solvers.split(",")) - set(OURS)
+    if unknown:
+        parser.error(f"unknown solvers {sorted(unknown)}; expected some of {', '.join(OURS)}")
+    ours = {name: OURS[name] for name in args.solvers.split(",")}
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
@@ -110,7 +118,7 @@ def main(argv=None):
                          ratio_to_pot=1.0))
         for batch in batches:
             Ce, Ca = Ce_all[:batch], Ca_all[:batch]
-            solvers = {name: jax.jit(jax.vmap(functools.partial(gw.solve, **kw))) for name, kw in OURS.items()}
+            solvers = {name: jax.jit(jax.vmap(functools.partial(gw.solve, **kw))) for name, kw in ours.items()}
             for name, fn in solvers.items():
                 sec, out = timed(fn, Ce, Ca, repeats=args.repeats)
                 cost = np.asarray(out.cost)

@@ -185,6 +185,51 @@ def _sinkhorn_kernel(G, a, b, log_a, f, g, eps, n_iters, block, dtype):
     return f, g, P
 
 
+def _blocks(C, w, k):
+    """Coarsen one space by `k`: each block of k consecutive steps (the last one padded with
+    zero mass) becomes its first step of positive mass, carrying the block's mass.
+
+    Returns the coarse distances (n_c × n_c), the coarse masses (n_c,) and the fine masses
+    padded to n_c·k steps, reshaped (n_c, k).
+    """
+    n_c = -(-C.shape[0] // k)
+    pad = n_c * k - C.shape[0]
+    w_blocks = jnp.pad(w, (0, pad)).reshape(n_c, k)
+    rep = jnp.arange(n_c) * k + jnp.argmax(w_blocks > 0, axis=1)
+    C = jnp.pad(C, ((0, pad), (0, pad)))
+    return C[rep][:, rep], w_blocks.sum(1), w_blocks
+
+
+def _monotone(u, v):
+    """The monotone (north-west corner) coupling of two 1-D masses of k atoms each, each summing
+    to 1: (..., k) × (..., k) → (..., k, k); π_ij = |[U_{i-1}, U_i] ∩ [V_{j-1}, V_j]| with U, V
+    their cumulative sums."""
+    U, V = jnp.cumsum(u, -1), jnp.cumsum(v, -1)
+    lo = jnp.maximum((U - u)[..., :, None], (V - v)[..., None, :])
+    return jnp.maximum(jnp.minimum(U[..., :, None], V[..., None, :]) - lo, 0.0)
+
+
+def _refine(T_c, a_blocks, b_blocks):
+    """Spread each coarse entry T_c[I, J] over its k × k block of fine steps along the block's
+    diagonal — forward in time, or backward where the coarse plan runs backward there (more mass
+    on its anti-diagonal neighbours (I±1, J∓1) than on (I±1, J±1)) — with the fine masses of
+    the block (a monotone coupling), so that the fine plan keeps the fine marginals exactly.
+    Smooth trajectories match consecutive steps to consecutive steps; spreading a block's mass
+    uniformly instead costs ~0.5 % GW² at T = 1000 (k = 8).
+    """
+    n_c, k = a_blocks.shape
+    m_c = b_blocks.shape[0]
+    P = jnp.pad(T_c, 1)
+    forward = P[2:, 2:] + P[:-2, :-2] >= P[2:, :-2] + P[:-2, 2:]  # (n_c, m_c)
+    a_c, b_c = a_blocks.sum(1, keepdims=True), b_blocks.sum(1, keepdims=True)
+    u = a_blocks / jnp.where(a_c > 0, a_c, 1.0)  # (n_c, k), rows of zero mass stay zero
+    v = b_blocks / jnp.where(b_c > 0, b_c, 1.0)
+    fwd = _monotone(u[:, None], v[None, :])  # (n_c, m_c, k, k)
+    bwd = _monotone(u[:, None], v[None, :, ::-1])[..., ::-1]
+    plan = T_c[:, :, None, None] * jnp.where(forward[:, :, None, None], fwd, bwd)
+    return plan.transpose(0, 2, 1, 3).reshape(n_c * k, m_c * k)
+
+
 class _Carry(NamedTuple):
     T: jax.Array  # (n, m) current coupling
     CTC: jax.Array  # (n, m) C_e T C_a
@@ -213,6 +258,7 @@ def solve(
     sinkhorn: str = "kernel",
     kernel_dtype=jnp.float32,
     kernel_block: int = 25,
+    coarsen: int = 1,
 ) -> GWOutput:
     """Gromov-Wasserstein coupling between two metric-measure spaces (square loss).
 
@@ -243,6 +289,12 @@ def solve(
         `kernel_dtype` kernel, re-formed from the duals every `kernel_block` iterations: no
         exponentials per iteration; the same GW² as "log" to 1e-3 and 2.9× faster on 2 CPU cores
         at T=300) or "log" (log-sum-exp over G at every iteration). bfloat16 kernels cost ~5 % GW².
+      coarsen: k > 1 solves the problem on every k-th step of both spaces (each carrying the
+        mass of its block of k steps), then spreads the coarse plan over the fine steps along
+        each block's diagonal (`_refine`). Each Sinkhorn iteration then reads k² times fewer
+        kernel entries; on smooth trajectories the result is no worse (at T = 1000, k = 8
+        with `epsilon=1e-5`: 1.001 × POT's exact CG vs 1.017 × without, 2 CPU cores). Not for
+        spaces whose neighbouring steps are far apart: a block then is not one place.
     Returns:
       GWOutput; all fields are arrays, so the result can be vmapped.
     """
@@ -253,12 +305,23 @@ def solve(
     sinkhorn_iters = (50 if cg else 30) if sinkhorn_iters is None else int(sinkhorn_iters)
     if max_iters < 1 or sinkhorn_iters < 1 or kernel_block < 1:
         raise ValueError("max_iters, sinkhorn_iters and kernel_block must be at least 1")
+    if int(coarsen) != coarsen or coarsen < 1:
+        raise ValueError(f"coarsen must be a positive integer, got {coarsen!r}")
     if sinkhorn not in ("log", "kernel"):
         raise ValueError(f"unknown sinkhorn {sinkhorn!r}; expected 'log' or 'kernel'")
     eps_final = jnp.asarray((1e-4 if cg else 5e-3) if epsilon is None else epsilon, jnp.float32)
     eps_init = eps_final if not cg else jnp.asarray(5e-3 if epsilon_init is None else epsilon_init, jnp.float32)
 
     C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
+    if coarsen > 1:
+        Ce_c, a_c, a_blocks = _blocks(C_e, a, coarsen)
+        Ca_c, b_c, b_blocks = _blocks(C_a, b, coarsen)
+        coarse = solve(Ce_c, Ca_c, a=a_c, b=b_c, method=method, max_iters=max_iters, sinkhorn_iters=sinkhorn_iters,
+                       epsilon=epsilon, epsilon_init=epsilon_init, tol=tol, precision=precision, sinkhorn=sinkhorn,
+                       kernel_dtype=kernel_dtype, kernel_block=kernel_block)
+        T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
+        marg_err = jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+        return coarse._replace(coupling=T, cost=gw_cost(C_e, C_a, T), marginal_error=marg_err)
     const = _const_term(C_e, C_a, a, b)
     log_a = jnp.where(a > 0, jnp.log(jnp.where(a > 0, a, 1.0)), -jnp.inf)
     log_b = jnp.where(b > 0, jnp.log(jnp.where(b > 0, b, 1.0)), -jnp.inf)

@@ -141,18 +141,30 @@ def test_reflected_maze_is_the_mirror_image(mazes):
     walls = lambda env: np.asarray(env.mj_model.geom_pos[[env.mj_model.geom(f"wall{i}").id for i in range(5)]])  # noqa: E731
     np.testing.assert_allclose(walls(mirrored), walls(plain) * np.array([1, -1, 1]))
 
-    step_a, step_b = jax.jit(plain.step), jax.jit(mirrored.step)
     a, b = plain.reset(jax.random.PRNGKey(0)), mirrored.reset(jax.random.PRNGKey(1))
     np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-6)
-    steps, done = 0, 0.0
-    while done == 0.0 and steps < 600:  # the scripted path hits walls: contacts are mirrored too
-        action = _steer(a.obs, plain.waypoints)
-        a, b = step_a(a, action), step_b(b, action * jnp.array([1.0, -1.0]))
-        np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-4)
-        np.testing.assert_allclose(plain.qpos_from_obs(np.asarray(a.obs)[None])[0], a.pipeline_state.qpos)
-        done, steps = float(a.done), steps + 1
-    # Reaching the goal ends the episode, with the sparse reward, in both mazes at once.
-    assert done == 1.0 and float(b.done) == 1.0, steps
+
+    @jax.jit
+    def drive(a, b):
+        """600 steps of the scripted path in both mazes (each frozen once done), one scan."""
+
+        def one(carry, _):
+            a, b = carry
+            action = _steer(a.obs, plain.waypoints)
+            new_a, new_b = plain.step(a, action), mirrored.step(b, action * jnp.array([1.0, -1.0]))
+            keep = lambda old, new, s: jax.tree.map(lambda o, n: jnp.where(s.done > 0, o, n), old, new)  # noqa: E731
+            a, b = keep(a, new_a, a), keep(b, new_b, b)
+            return (a, b), (a.obs, b.obs, a.pipeline_state.qpos, a.done, b.done)
+
+        return jax.lax.scan(one, (a, b), None, length=600)
+
+    (a, b), (obs_a, obs_b, qpos, done_a, done_b) = drive(a, b)
+    # The scripted path hits walls: contacts are mirrored too.
+    np.testing.assert_allclose(obs_b, obs_a * R, atol=1e-4)
+    np.testing.assert_allclose(plain.qpos_from_obs(np.asarray(obs_a)), qpos, atol=1e-7)
+    # Reaching the goal ends the episode, with the sparse reward, in both mazes at the same step.
+    assert float(a.done) == 1.0, "the scripted path did not reach the goal in 600 steps"
+    np.testing.assert_array_equal(done_a, done_b)
     assert float(a.metrics["reward/sparse"]) == 1.0 and float(a.reward) == 1.0
     assert float(a.metrics["reward/progress"]) > 0.95
 

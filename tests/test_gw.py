@@ -65,6 +65,28 @@ def test_cg_matches_or_beats_pot(pairs):
         np.testing.assert_allclose(out.cost[k], ref, rtol=1e-4)
 
 
+def test_coarsened_cg_matches_pot_on_smooth_trajectories():
+    """Solved on every 4th step and spread back along the blocks' diagonals (`coarsen=4`)."""
+    rng = np.random.default_rng(0)
+    n = 96
+
+    def smooth(dim):  # a walk with inertia: neighbouring steps are close
+        velocity = np.cumsum(rng.normal(size=(n, dim)), axis=0) * 0.1
+        return np.cumsum(velocity + 0.3 * rng.normal(size=(n, dim)), axis=0)
+
+    Ce = jnp.stack([_dist(smooth(3)) for _ in range(4)])
+    Ca = jnp.stack([_dist(smooth(5)) for _ in range(4)])
+    pot = [ot.gromov.gromov_wasserstein(np.asarray(ce, np.float64), np.asarray(ca, np.float64), ot.unif(n), ot.unif(n),
+                                        "square_loss", log=True)[1]["gw_dist"] for ce, ca in zip(Ce, Ca)]
+    out = jax.vmap(functools.partial(gw.solve, coarsen=4, epsilon=1e-5, max_iters=60))(Ce, Ca)
+    ratio = np.asarray(out.cost) / np.array(pot)
+    assert np.median(ratio) <= 1.01 and ratio.max() <= 1.03, ratio
+    plan = np.asarray(out.coupling)
+    np.testing.assert_allclose(plan.sum(2), 1.0 / n, atol=1e-6)
+    np.testing.assert_allclose(plan.sum(1), 1.0 / n, atol=1e-6)
+    np.testing.assert_allclose(out.cost, jax.vmap(gw.gw_cost)(Ce, Ca, out.coupling), rtol=1e-6)
+
+
 def test_entropic_matches_pot(pairs):
     Ce, Ca, _, pot_ent = pairs
     out = _batched("entropic")(Ce, Ca)
@@ -85,18 +107,18 @@ def test_rigid_transform_gives_zero_gw_and_the_permutation():
     np.testing.assert_array_equal(np.argmax(np.asarray(out.coupling), axis=1), np.argsort(perm))
 
 
-@pytest.mark.parametrize("method", ["cg", "entropic"])
-def test_padding_is_invisible(method):
+@pytest.mark.parametrize("method,coarsen", [("cg", 1), ("entropic", 1), ("cg", 4)])
+def test_padding_is_invisible(method, coarsen):
     rng = np.random.default_rng(3)
     n, m, pad = 30, 25, 10
     xe, xa = _walk(rng, n, 4), _walk(rng, m, 6)
-    ref = gw.solve(_dist(xe), _dist(xa), method=method)
+    ref = gw.solve(_dist(xe), _dist(xa), method=method, coarsen=coarsen)
 
     mask = np.arange(m + pad) < m
     xa_pad = np.concatenate([xa, rng.normal(size=(pad, 6)) * 1e3])  # garbage in the padding
     Ca_pad = _dist(xa_pad, mask)
     b = jnp.asarray(mask / m, jnp.float32)
-    out = gw.solve(_dist(xe), Ca_pad, b=b, method=method)
+    out = gw.solve(_dist(xe), Ca_pad, b=b, method=method, coarsen=coarsen)  # m = 25: a part-padded block
 
     # Same problem, other array shapes: float32 summation order differs, and exp(·/ε) at
     # ε = 1e-4 amplifies it to ~1e-5 on entries of size 1/30.
@@ -165,5 +187,7 @@ def test_bad_arguments_raise_clear_errors():
         gw.solve(C, C, method="sinkhorn")
     with pytest.raises(ValueError, match="at least 1"):
         gw.solve(C, C, max_iters=0)
+    with pytest.raises(ValueError, match="coarsen must be a positive integer"):
+        gw.solve(C, C, coarsen=0)
     with pytest.raises(AssertionError):
         gw.solve(C, jnp.zeros((4, 3)))
