@@ -34,9 +34,11 @@ OURS = {
     "cg-bf16": dict(method="cg", kernel_dtype=jnp.bfloat16),
     "cg-fast": dict(method="cg", max_iters=20, sinkhorn_iters=25),
     "entropic": dict(method="entropic"),
-    # Solved on every 8th step, then spread along each block's diagonal (`gw.solve(coarsen=)`).
+    # Solved on every 8th step, then spread along each block's diagonal (`gw.solve(coarsen=)`);
+    # every `cg` row ends with the polishing step but the last.
     "cg-coarse8": dict(method="cg", coarsen=8, epsilon=1e-5, max_iters=60),
     "cg-coarse8-bf16": dict(method="cg", coarsen=8, epsilon=1e-5, max_iters=60, kernel_dtype=jnp.bfloat16),
+    "cg-coarse8-unpolished": dict(method="cg", coarsen=8, epsilon=1e-5, max_iters=60, polish=False),
 }
 
 

@@ -1,12 +1,13 @@
-"""How far is `gw.solve(coarsen=8)` from POT's exact CG, and what would close the gap?
+"""How far is `gw.solve(coarsen=8)` from POT's exact CG, and what closes the gap?
 
 On the GW benchmark's own pairs (`benchmarks/gw_solvers.py`'s smooth random walks, T = 1000,
-the first pairs of its B = 256 draw), starting from the `coarsen=8` plan, runs Frank-Wolfe
-steps of the square loss with an *exact* linear step — scipy's assignment solver, on the CPU —
-over all agent steps, and over a band of ~24 agent steps per expert step (the coarse plan's best
-block and its two neighbours). Prints GW² / POT CG after each step and writes JSON (default
-experiments/results/gw_refinement.json). It is a probe for a device-side linear step, not a
-solver: the assignment runs on the host, one pair at a time.
+the first pairs of its B = 256 draw), starting from the unpolished `coarsen=8` plan, runs
+Frank-Wolfe steps of the square loss with an *exact* linear step — scipy's assignment solver, on
+the CPU — over all agent steps, and over a band of ~24 agent steps per expert step (the coarse
+plan's best block and its two neighbours), beside the solver's own polishing step (one step
+towards the vertex that sorting the plan's matches gives). Prints GW² / POT CG and writes JSON
+(default experiments/results/gw_refinement.json). The exact steps run on the host, one pair at
+a time: a yardstick for the device-side polish, not a solver.
 
     python experiments/gw_refinement.py --pairs 3 --steps 3
 """
@@ -90,17 +91,20 @@ def main(argv=None):
     rows = []
     for i in range(args.pairs):
         pot, _ = gw_solvers.pot_cg(Ce[i], Ca[i])
-        out = gw.solve(Ce[i], Ca[i], **COARSE)
+        out = gw.solve(Ce[i], Ca[i], **COARSE, polish=False)
+        polished = gw.solve(Ce[i], Ca[i], **COARSE)
         # The coarse plan itself (the solve before spreading), for the band.
         mass = jnp.full((Ce.shape[1],), 1.0 / Ce.shape[1])
         (Ce_c, a_c, _), (Ca_c, b_c, _) = gw._blocks(Ce[i], mass, k), gw._blocks(Ca[i], mass, k)
-        coarse = gw.solve(Ce_c, Ca_c, a=a_c, b=b_c, **{key: v for key, v in COARSE.items() if key != "coarsen"})
+        coarse = gw.solve(Ce_c, Ca_c, a=a_c, b=b_c, polish=False,
+                          **{key: v for key, v in COARSE.items() if key != "coarsen"})
         full = frank_wolfe_exact(Ce[i], Ca[i], out.coupling, args.steps)
         band = frank_wolfe_exact(Ce[i], Ca[i], out.coupling, args.steps, band_mask(coarse.coupling, k, Ce.shape[1]))
-        row = dict(pair=i, pot_cg=pot, coarse8=float(out.cost) / pot, exact_full=[c / pot for c in full],
-                   exact_band=[c / pot for c in band])
+        row = dict(pair=i, pot_cg=pot, coarse8_unpolished=float(out.cost) / pot, coarse8=float(polished.cost) / pot,
+                   exact_full=[c / pot for c in full], exact_band=[c / pot for c in band])
         rows.append(row)
-        print(f"pair {i}: coarsen=8 {row['coarse8']:.5f} × POT; after exact steps, all agent steps: "
+        print(f"pair {i}: coarsen=8 {row['coarse8_unpolished']:.5f} × POT, polished {row['coarse8']:.5f}; "
+              f"after exact steps from the unpolished plan, all agent steps: "
               f"{', '.join(f'{r:.5f}' for r in row['exact_full'])}; band: "
               f"{', '.join(f'{r:.5f}' for r in row['exact_band'])}", flush=True)
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

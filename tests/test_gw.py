@@ -66,7 +66,8 @@ def test_cg_matches_or_beats_pot(pairs):
 
 
 def test_coarsened_cg_matches_pot_on_smooth_trajectories():
-    """Solved on every 4th step and spread back along the blocks' diagonals (`coarsen=4`)."""
+    """Solved on every 4th step and spread back along the blocks' diagonals (`coarsen=4`), then
+    polished."""
     rng = np.random.default_rng(0)
     n = 96
 
@@ -78,9 +79,13 @@ def test_coarsened_cg_matches_pot_on_smooth_trajectories():
     Ca = jnp.stack([_dist(smooth(5)) for _ in range(4)])
     pot = [ot.gromov.gromov_wasserstein(np.asarray(ce, np.float64), np.asarray(ca, np.float64), ot.unif(n), ot.unif(n),
                                         "square_loss", log=True)[1]["gw_dist"] for ce, ca in zip(Ce, Ca)]
-    out = jax.vmap(functools.partial(gw.solve, coarsen=4, epsilon=1e-5, max_iters=60))(Ce, Ca)
+    solve = functools.partial(gw.solve, coarsen=4, epsilon=1e-5, max_iters=60)
+    out, raw = jax.vmap(solve)(Ce, Ca), jax.vmap(functools.partial(solve, polish=False))(Ce, Ca)
     ratio = np.asarray(out.cost) / np.array(pot)
-    assert np.median(ratio) <= 1.01 and ratio.max() <= 1.03, ratio
+    assert np.median(ratio) <= 1.002 and ratio.max() <= 1.02, ratio
+    # The polishing step (towards the sorted plan's vertex, line-searched) never raises GW².
+    assert np.all(np.asarray(out.cost) <= np.asarray(raw.cost) * (1 + 1e-6)), (out.cost, raw.cost)
+    assert np.median(np.asarray(out.cost) / np.asarray(raw.cost)) < 0.999, (out.cost, raw.cost)
     plan = np.asarray(out.coupling)
     np.testing.assert_allclose(plan.sum(2), 1.0 / n, atol=1e-6)
     np.testing.assert_allclose(plan.sum(1), 1.0 / n, atol=1e-6)
