@@ -224,16 +224,20 @@ def _sorted_vertex(T, a, b):
     return jnp.zeros_like(T).at[order].set(_monotone(a[order], b))
 
 
-def _line_search(const, CTC, dT, dCTC):
-    """argmin over α ∈ [0, 1] of GW²(T + α dT) = GW²(T) + α lin + α² quad (exact, square loss)."""
-    quad = -2.0 * jnp.sum(dCTC * dT)
-    lin = jnp.sum(const * dT) - 4.0 * jnp.sum(CTC * dT)
-    alpha = jnp.where(
+def _step_size(lin, quad):
+    """argmin over α ∈ [0, 1] of α lin + α² quad."""
+    return jnp.where(
         quad > 0,
         jnp.clip(-lin / (2.0 * jnp.where(quad > 0, quad, 1.0)), 0.0, 1.0),
         jnp.where(quad + lin < 0, 1.0, 0.0),
     )
-    return alpha, lin, quad
+
+
+def _line_search(const, CTC, dT, dCTC):
+    """argmin over α ∈ [0, 1] of GW²(T + α dT) = GW²(T) + α lin + α² quad (exact, square loss)."""
+    quad = -2.0 * jnp.sum(dCTC * dT)
+    lin = jnp.sum(const * dT) - 4.0 * jnp.sum(CTC * dT)
+    return _step_size(lin, quad), lin, quad
 
 
 def _polish(C_e, C_a, T, a, b):
@@ -252,9 +256,7 @@ def _polish(C_e, C_a, T, a, b):
     dT, dCTC = P - T, _sandwich(C_e, P, C_a, lax.Precision.HIGHEST) - CTC
     # As `_line_search`, without <const, dT>: zero for two plans of the same marginals, and in
     # float32 only their rounding (~1e-9 a row), which must not decide the step.
-    lin, quad = -4.0 * jnp.sum(CTC * dT), -2.0 * jnp.sum(dCTC * dT)
-    alpha = jnp.where(quad > 0, jnp.clip(-lin / (2.0 * jnp.where(quad > 0, quad, 1.0)), 0.0, 1.0),
-                      jnp.where(quad + lin < 0, 1.0, 0.0))
+    alpha = _step_size(-4.0 * jnp.sum(CTC * dT), -2.0 * jnp.sum(dCTC * dT))
     T = T + alpha * dT
     return T, _cost_given(C_e, C_a, T, CTC + alpha * dCTC)
 
