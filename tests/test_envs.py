@@ -20,12 +20,13 @@ suite = pytest.importorskip("dm_control.suite")
 # floor-only contacts) cost the walker its trajectory after ~20 contact-rich steps (error 0.04
 # at step 25, ~1 at step 50 from a random fall), so for it only the first 10 steps are held
 # to the state tolerance; its 50-step reward sum stayed within 2 %. Cheetah as shipped measured
-# the same as FAST here (qpos error 2.5e-7 vs 5.5e-7 at step 50), so only FAST (its default) runs.
+# the same as FAST here (qpos error 2.5e-7 vs 5.5e-7 at step 50), so only FAST (its default) runs;
+# the walker as shipped held 50 steps to 5e-3 (`("walker_walk", envs.AS_SHIPPED, 50, 5e-3, 0.02)`,
+# left out of the suite for its 35 s compile: the same model as the FAST row, other solver settings).
 ROLLOUTS = [
     ("pendulum_swingup", None, 50, 1e-5, 0.02),
     ("cartpole_swingup", None, 50, 1e-5, 0.02),
     ("cheetah_run", envs.FAST, 50, 1e-5, 0.02),
-    ("walker_walk", envs.AS_SHIPPED, 50, 5e-3, 0.02),
     ("walker_walk", envs.FAST, 10, 1e-4, 0.03),
 ]
 
