@@ -42,12 +42,13 @@ OURS = {
 }
 
 
-def trajectory_pairs(rng, batch, steps):
-    """Smooth random walks: expert 4-d (pendulum-like), agent 6-d (cartpole-like)."""
+def trajectory_pairs(rng, batch, steps, first=None):
+    """Smooth random walks: expert 4-d (pendulum-like), agent 6-d (cartpole-like). `first`
+    keeps only the first pairs of the draw (the same pairs, without the others' distances)."""
 
     def walk(dim):
         velocity = np.cumsum(rng.normal(size=(batch, steps, dim)), axis=1) * 0.1
-        return np.cumsum(velocity + 0.3 * rng.normal(size=(batch, steps, dim)), axis=1)
+        return np.cumsum(velocity + 0.3 * rng.normal(size=(batch, steps, dim)), axis=1)[:first]
 
     dist = jax.jit(jax.vmap(gw.pairwise_distances))
     return dist(jnp.asarray(walk(4), jnp.float32)), dist(jnp.asarray(walk(6), jnp.float32))

@@ -19,7 +19,6 @@ import json
 import os
 import sys
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import lax
@@ -34,15 +33,8 @@ COARSE = gw_solvers.OURS["cg-coarse8"]
 
 
 def benchmark_pairs(count, steps=1000, draw=256):
-    """The first `count` pairs of `gw_solvers.trajectory_pairs(default_rng(steps), draw, steps)`."""
-    rng = np.random.default_rng(steps)
-
-    def walk(dim):
-        velocity = np.cumsum(rng.normal(size=(draw, steps, dim)), axis=1) * 0.1
-        return np.cumsum(velocity + 0.3 * rng.normal(size=(draw, steps, dim)), axis=1)[:count]
-
-    dist = jax.jit(jax.vmap(gw.pairwise_distances))
-    return dist(jnp.asarray(walk(4), jnp.float32)), dist(jnp.asarray(walk(6), jnp.float32))
+    """The first `count` pairs of the benchmark's draw of `draw` pairs at T = `steps`."""
+    return gw_solvers.trajectory_pairs(np.random.default_rng(steps), draw, steps, first=count)
 
 
 def band_mask(coarse_plan, k, n):
@@ -60,20 +52,16 @@ def frank_wolfe_exact(C_e, C_a, plan, steps, allowed=None):
     (uniform masses, n = m), restricted to `allowed` when given; exact line search."""
     n = C_e.shape[0]
     mass = jnp.full((n,), 1.0 / n)
-    const = ((C_e * C_e) @ mass)[:, None] + ((C_a * C_a) @ mass)[None, :]
-    product = lambda T: jnp.matmul(jnp.matmul(C_e, T, precision=lax.Precision.HIGHEST), C_a,  # noqa: E731
-                                   precision=lax.Precision.HIGHEST)
+    const = gw._const_term(C_e, C_a, mass, mass)
+    product = lambda T: gw._sandwich(C_e, T, C_a, lax.Precision.HIGHEST)  # noqa: E731
     costs = []
     for _ in range(steps):
         CTC = product(plan)
         grad = np.asarray(2.0 * (const - 2.0 * CTC), np.float64)
         rows, cols = linear_sum_assignment(grad if allowed is None else np.where(allowed, grad, 1e6))
         P = jnp.zeros((n, n)).at[rows, cols].set(1.0 / n)
-        dT, dCTC = P - plan, product(P) - CTC
-        quad = -2.0 * float(jnp.sum(dCTC * dT))
-        lin = float(jnp.sum(const * dT) - 4.0 * jnp.sum(CTC * dT))
-        alpha = min(max(-lin / (2 * quad), 0.0), 1.0) if quad > 0 else float(quad + lin < 0)
-        plan = plan + alpha * dT
+        alpha, _, _ = gw._line_search(const, CTC, P - plan, product(P) - CTC)
+        plan = plan + alpha * (P - plan)
         costs.append(float(gw.gw_cost(C_e, C_a, plan)))
     return costs
 

@@ -261,6 +261,12 @@ def _polish(C_e, C_a, T, a, b):
     return T, _cost_given(C_e, C_a, T, CTC + alpha * dCTC)
 
 
+def _finish(C_e, C_a, T, a, b, polish):
+    """The returned plan (polished or not), its GW² and its marginal error."""
+    T, cost = _polish(C_e, C_a, T, a, b) if polish else (T, gw_cost(C_e, C_a, T))
+    return T, cost, jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+
+
 def _refine(T_c, a_blocks, b_blocks):
     """Spread each coarse entry T_c[I, J] over its k × k block of fine steps along the block's
     diagonal — forward in time, or backward where the coarse plan runs backward there (more mass
@@ -377,8 +383,7 @@ def solve(
                        epsilon=epsilon, epsilon_init=epsilon_init, tol=tol, precision=precision, sinkhorn=sinkhorn,
                        kernel_dtype=kernel_dtype, kernel_block=kernel_block, polish=False)
         T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
-        T, cost = _polish(C_e, C_a, T, a, b) if cg and polish else (T, gw_cost(C_e, C_a, T))
-        marg_err = jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+        T, cost, marg_err = _finish(C_e, C_a, T, a, b, cg and polish)
         return coarse._replace(coupling=T, cost=cost, marginal_error=marg_err)
     const = _const_term(C_e, C_a, a, b)
     log_a = jnp.where(a > 0, jnp.log(jnp.where(a > 0, a, 1.0)), -jnp.inf)
@@ -431,9 +436,8 @@ def solve(
         return frozen, None
 
     final, _ = lax.scan(step, init, jnp.arange(max_iters, dtype=jnp.float32))
-    T = _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b)
-    T, cost = _polish(C_e, C_a, T, a, b) if cg and polish else (T, gw_cost(C_e, C_a, T))
-    marg_err = jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+    T, cost, marg_err = _finish(C_e, C_a, _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b), a, b,
+                                cg and polish)
     return GWOutput(
         coupling=T,
         cost=cost,

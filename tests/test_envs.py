@@ -153,8 +153,8 @@ def test_reflected_maze_is_the_mirror_image(mazes):
             a, b = carry
             action = _steer(a.obs, plain.waypoints)
             new_a, new_b = plain.step(a, action), mirrored.step(b, action * jnp.array([1.0, -1.0]))
-            keep = lambda old, new, s: jax.tree.map(lambda o, n: jnp.where(s.done > 0, o, n), old, new)  # noqa: E731
-            a, b = keep(a, new_a, a), keep(b, new_b, b)
+            keep = lambda old, new: jax.tree.map(lambda o, n: jnp.where(old.done > 0, o, n), old, new)  # noqa: E731
+            a, b = keep(a, new_a), keep(b, new_b)
             return (a, b), (a.obs, b.obs, a.pipeline_state.qpos, a.done, b.done)
 
         return jax.lax.scan(one, (a, b), None, length=600)
