@@ -56,7 +56,6 @@ def replay_then_rest(actions: np.ndarray, n: int):
 def candidates(agent_env: str, policy_dirs, seed: int, length: int):
     """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps."""
     env = envs.make(agent_env)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
     key = jax.random.PRNGKey(seed)
     out = {}
     own = os.path.join("experiments", "demos", f"{agent_env}.npz")
@@ -75,7 +74,7 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int):
         for s in range(seeds):
             scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = policy.load(run_dir, s)
     for name, act in scripted.items():
-        ep = mjx_episode(act, reset, step, key, length)
+        ep = mjx_episode(act, agent_env, key, length)
         out[name] = (ep.obs, ep.action, ep.total)
     for name, demo_obs in cut_short.items():
         if not np.allclose(out[name][0][:len(demo_obs)], demo_obs, atol=1e-3):  # another start: not its path

@@ -9,9 +9,10 @@ Each action is held for the policy's `action_repeat` task steps, as in its train
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
-from typing import NamedTuple
+from typing import NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -34,11 +35,21 @@ class Episode(NamedTuple):
         return float(self.reward.sum())
 
 
-def mjx_episode(act, reset, step, key, max_steps, action_repeat: int = 1) -> Episode:
-    """One episode of a NumPy policy in an MJX task (`reset`, `step` jitted), until the task
-    ends it or `max_steps` task steps; each action is held for `action_repeat` steps."""
+@functools.lru_cache(maxsize=8)
+def jitted_task(name: str):
+    """`(task, jit(reset), jit(step))` of a registered task, made once per process: every fresh
+    jit of a task's step is another compile (about 10 s for the cartpole on a CPU)."""
+    env = envs.make(name)
+    return env, jax.jit(env.reset), jax.jit(env.step)
+
+
+def mjx_episode(act, env_name: str, key, max_steps: Optional[int] = None, action_repeat: int = 1) -> Episode:
+    """One episode of a NumPy policy in our MJX task `env_name`, until the task ends it or
+    `max_steps` task steps (default: the task's episode length); each action is held for
+    `action_repeat` steps."""
+    env, reset, step = jitted_task(env_name)
     state, rows = reset(key), []
-    for t in range(max_steps):
+    for t in range(max_steps or env.episode_length):
         qpos, obs = np.asarray(state.pipeline_state.qpos), np.asarray(state.obs)
         if t % action_repeat == 0:
             action = np.asarray(act(obs))
@@ -51,10 +62,8 @@ def mjx_episode(act, reset, step, key, max_steps, action_repeat: int = 1) -> Epi
 
 
 def mjx_returns(act, name, episodes, seed):
-    env = envs.make(name)
-    reset, step = jax.jit(env.reset), jax.jit(env.step)
-    return [mjx_episode(act, reset, step, jax.random.PRNGKey(seed + ep), env.episode_length,
-                        act.action_repeat).total for ep in range(episodes)]
+    return [mjx_episode(act, name, jax.random.PRNGKey(seed + ep), action_repeat=act.action_repeat).total
+            for ep in range(episodes)]
 
 
 def dm_control_returns(act, name, episodes, seed):

@@ -180,8 +180,7 @@ def _plot(rows, run_dir):
 def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None:
     """agent_vs_expert.mp4: one deterministic episode of `seed` beside the demonstration."""
     env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
-    qpos = mjx_episode(policy.load(run_dir, seed), jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0),
-                       cfg.episode_length).qpos
+    qpos = mjx_episode(policy.load(run_dir, seed), cfg.agent_env, jax.random.PRNGKey(0), cfg.episode_length).qpos
     try:
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
                                          demos.load(demo_path).obs)

@@ -197,9 +197,6 @@ def test_shipped_maze_policy_reaches_the_goal():
     """The GWIL policy learned on the CPU with the maze's pair settings (README), in our MJX task."""
     import jax
 
-    import envs
-
     act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
-    env = envs.make("point_mass_maze_reflected")
-    ep = evaluate.mjx_episode(act, jax.jit(env.reset), jax.jit(env.step), jax.random.PRNGKey(0), 300)
+    ep = evaluate.mjx_episode(act, "point_mass_maze_reflected", jax.random.PRNGKey(0), 300)
     assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
