@@ -300,6 +300,23 @@ class _Carry(NamedTuple):
     done: jax.Array  # () bool, frozen
 
 
+class _Options(NamedTuple):
+    """`solve`'s settings, validated and with defaults filled in; the coarse solve of
+    `coarsen > 1` runs with the same ones (unpolished)."""
+
+    cg: bool
+    max_iters: int
+    sinkhorn_iters: int
+    eps_init: jax.Array
+    eps_final: jax.Array
+    tol: float | jax.Array
+    precision: lax.Precision | str
+    sinkhorn: str
+    kernel_dtype: jnp.dtype
+    kernel_block: int
+    polish: bool
+
+
 def solve(
     C_expert: jax.Array,
     C_agent: jax.Array,
@@ -374,17 +391,24 @@ def solve(
         raise ValueError(f"unknown sinkhorn {sinkhorn!r}; expected 'log' or 'kernel'")
     eps_final = jnp.asarray((1e-4 if cg else 5e-3) if epsilon is None else epsilon, jnp.float32)
     eps_init = eps_final if not cg else jnp.asarray(5e-3 if epsilon_init is None else epsilon_init, jnp.float32)
+    opts = _Options(cg, max_iters, sinkhorn_iters, eps_init, eps_final, tol, precision, sinkhorn, kernel_dtype,
+                    kernel_block, cg and polish)
 
     C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
-    if coarsen > 1:
-        Ce_c, a_c, a_blocks = _blocks(C_e, a, coarsen)
-        Ca_c, b_c, b_blocks = _blocks(C_a, b, coarsen)
-        coarse = solve(Ce_c, Ca_c, a=a_c, b=b_c, method=method, max_iters=max_iters, sinkhorn_iters=sinkhorn_iters,
-                       epsilon=epsilon, epsilon_init=epsilon_init, tol=tol, precision=precision, sinkhorn=sinkhorn,
-                       kernel_dtype=kernel_dtype, kernel_block=kernel_block, polish=False)
-        T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
-        T, cost, marg_err = _finish(C_e, C_a, T, a, b, cg and polish)
-        return coarse._replace(coupling=T, cost=cost, marginal_error=marg_err)
+    if coarsen == 1:
+        return _solve(C_e, C_a, a, b, opts)
+    Ce_c, a_c, a_blocks = _blocks(C_e, a, coarsen)
+    Ca_c, b_c, b_blocks = _blocks(C_a, b, coarsen)
+    coarse = _solve(Ce_c, Ca_c, a_c, b_c, opts._replace(polish=False))
+    T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
+    T, cost, marg_err = _finish(C_e, C_a, T, a, b, opts.polish)
+    return coarse._replace(coupling=T, cost=cost, marginal_error=marg_err)
+
+
+def _solve(C_e, C_a, a, b, opts: _Options) -> GWOutput:
+    """`solve` at full resolution: the annealed Frank-Wolfe (or entropic) loop, then `_finish`."""
+    cg, max_iters, sinkhorn_iters = opts.cg, opts.max_iters, opts.sinkhorn_iters
+    eps_init, eps_final, precision = opts.eps_init, opts.eps_final, opts.precision
     const = _const_term(C_e, C_a, a, b)
     log_a = jnp.where(a > 0, jnp.log(jnp.where(a > 0, a, 1.0)), -jnp.inf)
     log_b = jnp.where(b > 0, jnp.log(jnp.where(b > 0, b, 1.0)), -jnp.inf)
@@ -411,10 +435,11 @@ def solve(
         eps = jnp.maximum(eps_init * decay**it, eps_final)
         # ∇GW²(T); epsilon is in its units, as POT's entropic_gromov_wasserstein.
         grad = jnp.where(valid, 2.0 * (const - 2.0 * c.CTC), 0.0)
-        if sinkhorn == "log":
+        if opts.sinkhorn == "log":
             f, g, P = _sinkhorn(grad, log_a, log_b, c.f, c.g, eps, sinkhorn_iters)
         else:
-            f, g, P = _sinkhorn_kernel(grad, a, b, log_a, c.f, c.g, eps, sinkhorn_iters, kernel_block, kernel_dtype)
+            f, g, P = _sinkhorn_kernel(grad, a, b, log_a, c.f, c.g, eps, sinkhorn_iters, opts.kernel_block,
+                                       opts.kernel_dtype)
         P = _round_to_marginals(jnp.where(valid, P, 0.0), a, b)
         CPC = _sandwich(C_e, P, C_a, precision)
         dT, dCTC = P - c.T, CPC - c.CTC
@@ -430,14 +455,14 @@ def solve(
         CTC = c.CTC + alpha * dCTC
         rel = jnp.abs(new_cost - c.cost) / jnp.maximum(jnp.abs(c.cost), 1e-12)
         gap = 0.5 * jnp.sum(grad * (c.T - P))
-        new = _Carry(T, CTC, f, g, new_cost, rel, gap, c.n_iters + 1, (rel < tol) & (it >= ramp))
+        new = _Carry(T, CTC, f, g, new_cost, rel, gap, c.n_iters + 1, (rel < opts.tol) & (it >= ramp))
         # Converged problems keep their state; their slot in a vmapped batch idles.
         frozen = jax.tree.map(lambda old, upd: jnp.where(c.done, old, upd), c, new)
         return frozen, None
 
     final, _ = lax.scan(step, init, jnp.arange(max_iters, dtype=jnp.float32))
     T, cost, marg_err = _finish(C_e, C_a, _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b), a, b,
-                                cg and polish)
+                                opts.polish)
     return GWOutput(
         coupling=T,
         cost=cost,
