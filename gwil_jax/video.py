@@ -3,8 +3,8 @@
     path = video.agent_beside_expert("runs/pc/agent_vs_expert.mp4", agent_env, agent_qpos,
                                      expert_env, demo.obs)
 
-Frames are rendered from joint positions by `mujoco.Renderer`: with a display by default, headless
-with `MUJOCO_GL=egl` (a GPU machine) or `MUJOCO_GL=osmesa`. The expert's joint positions come from its
+Frames are rendered from joint positions by `mujoco.Renderer`: with a display, or headless with
+EGL (which `envs` selects when it finds libEGL and no display) or `MUJOCO_GL=osmesa`. The expert's joint positions come from its
 observations (`Task.qpos_from_obs`), as a demonstration stores no physics state. MP4 needs an
 ffmpeg binary (the `imageio-ffmpeg` dependency ships one); without it an animated GIF is written.
 """
