@@ -50,8 +50,10 @@ def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
     env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
     agent = sac.make_sac(env.observation_size, env.action_size, sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    def actor_of(key):
+        return agent.init(key).actor
+
     # Shapes only: the stored arrays replace every leaf.
-    actor_of = lambda k: agent.init(k).actor  # noqa: E731
     template = jax.eval_shape(lambda: actor_of(keys[0]) if expert else jax.vmap(actor_of)(keys))
     params = flax.serialization.from_bytes(template, open(policy_path, "rb").read())
     if not expert:
