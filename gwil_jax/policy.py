@@ -50,6 +50,7 @@ def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
     env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
     agent = sac.make_sac(env.observation_size, env.action_size, sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+
     def actor_of(key):
         return agent.init(key).actor
 

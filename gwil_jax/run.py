@@ -30,7 +30,7 @@ import numpy as np
 
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
-from gwil_jax.evaluate import mjx_episode
+from gwil_jax.evaluate import jitted_task, mjx_episode
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 PAIRS = {
@@ -179,7 +179,7 @@ def _plot(rows, run_dir):
 
 def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None:
     """agent_vs_expert.mp4: one deterministic episode of `seed` beside the demonstration."""
-    env, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
+    env, expert = jitted_task(cfg.agent_env)[0], envs.make(cfg.expert_env)
     qpos = mjx_episode(policy.load(run_dir, seed), cfg.agent_env, jax.random.PRNGKey(0), cfg.episode_length).qpos
     try:
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,

@@ -4,9 +4,10 @@
                                      expert_env, demo.obs)
 
 Frames are rendered from joint positions by `mujoco.Renderer`: with a display, or headless with
-EGL (which `envs` selects when it finds libEGL and no display) or `MUJOCO_GL=osmesa`. The expert's joint positions come from its
-observations (`Task.qpos_from_obs`), as a demonstration stores no physics state. MP4 needs an
-ffmpeg binary (the `imageio-ffmpeg` dependency ships one); without it an animated GIF is written.
+EGL (which `envs` selects when it finds libEGL and no display) or `MUJOCO_GL=osmesa`. The
+expert's joint positions come from its observations (`Task.qpos_from_obs`), as a demonstration
+stores no physics state. MP4 needs an ffmpeg binary (the `imageio-ffmpeg` dependency ships one);
+without it an animated GIF is written.
 """
 
 from __future__ import annotations
