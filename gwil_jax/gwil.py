@@ -176,6 +176,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             action = jnp.where(random, jax.random.uniform(k_rand, policy.shape, minval=-1.0, maxval=1.0), policy)
             nxt = jax.vmap(env.step)(state, action)
             out = dict(obs=state.obs, action=action, next_obs=nxt.obs, reward=nxt.reward, done=nxt.done, alive=alive)
+            if "reward/speed" in nxt.metrics:  # the runners' horizontal velocity (m/s)
+                out["speed"] = nxt.metrics["reward/speed"]
             return (nxt, alive * (1.0 - nxt.done)), out
 
         _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), jax.random.split(k_steps, T))
@@ -236,8 +238,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         """Deterministic policy: true return (never trained on) and GW² to the expert."""
         ep = rollout(state.agent.actor, key, cfg.num_eval_envs, deterministic=True)
         _, out = gw_rewards(ep)
-        return {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(), "eval/gw2": out.cost.mean(),
-                "eval/episode_length": ep["alive"].sum(1).mean(),
-                "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean()}  # e.g. the maze's goal reached
+        length = ep["alive"].sum(1)
+        metrics = {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(), "eval/gw2": out.cost.mean(),
+                   "eval/episode_length": length.mean(),
+                   "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean()}  # e.g. the maze's goal reached
+        if "speed" in ep:  # signed mean horizontal velocity of an episode (m/s), averaged over episodes
+            metrics["eval/speed"] = ((ep["speed"] * ep["alive"]).sum(1) / jnp.maximum(length, 1)).mean()
+        return metrics
 
     return GWIL(cfg, env, agent, init, iteration, evaluate, rollout, gw_rewards)

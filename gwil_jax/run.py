@@ -238,6 +238,8 @@ def run(args) -> dict:
             row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
             row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
             row["eval/gw2_per_seed"] = [float(x) for x in ev["eval/gw2"]]
+            if "eval/speed" in ev:
+                row["eval/speed_per_seed"] = [float(x) for x in ev["eval/speed"]]
         rows.append(row)
         log.write(json.dumps(row) + "\n"), log.flush()
         if writer is not None:
@@ -272,6 +274,8 @@ def run(args) -> dict:
                "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
                "last_true_return": evals[-1]["eval/true_return"] if evals else None,
                "seed_by_gw2": best,
+               **({"last_speed_per_seed": evals[-1]["eval/speed_per_seed"]}
+                  if evals and "eval/speed_per_seed" in evals[-1] else {}),
                "seconds": rows[-1]["seconds"] if rows else 0.0,
                "device_layout": layout.layout, "devices": 1 if layout.mesh is None else layout.mesh.size}
     print(json.dumps(summary))
