@@ -34,6 +34,10 @@ from gwil_jax import demos, run, sharding
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 
+# What a coarsened solve runs with (benchmarks/gw_solvers.py's cg-coarse8 budget).
+COARSE_GW = dict(gw_epsilon=1e-5, solver_iters=60)
+
+
 def _median_seconds(fn, *args, repeats):
     jax.block_until_ready(fn(*args))  # compile and warm up
     times = []
@@ -121,6 +125,9 @@ def main(argv=None):
     p.add_argument("--episode-length", default="1000,250,500")
     p.add_argument("--seeds", default="1,5")
     p.add_argument("--solver", default="cg,entropic")
+    p.add_argument("--solver-iters", default="40", help="GW Frank-Wolfe iterations (coarsened solves: 60)")
+    p.add_argument("--gw-coarsen", default="1", help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 "
+                                                     "iterations (the GW bar's settings)")
     p.add_argument("--updates", type=int, help="SAC updates per iteration (default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--devices", help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
@@ -147,25 +154,33 @@ def main(argv=None):
     axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
             "episode_length": [int(v) for v in args.episode_length.split(",")],
             "seeds": [int(v) for v in args.seeds.split(",")],
-            "solver": args.solver.split(",")}
+            "solver": args.solver.split(","),
+            "solver_iters": [int(v) for v in args.solver_iters.split(",")],
+            "gw_coarsen": [int(v) for v in args.gw_coarsen.split(",")]}
     first = {axis: values[0] for axis, values in axes.items()}
     points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
     rows = []
     for point in points:
         fields = {k: v for k, v in point.items() if k != "seeds"}
+        if point["gw_coarsen"] > 1:
+            fields.update(COARSE_GW)
         cfg = _config(base, **fields)
-        row = dict(point, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
+        row = dict(point, solver_iters=cfg.solver_iters, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
                    **measure(cfg, demo, point["seeds"], args.repeats))
         rows.append(row)
         print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
+              f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} "
               f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
               f"updates {row['updates_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
               f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
 
-    print("\n| envs | T | seeds | solver | s / iteration | rollout | GW | updates | GW % | env steps/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| envs | T | seeds | solver | GW steps | coarsen | s / iteration | rollout | GW | updates | GW % "
+          "| env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['iteration_s']:.3f} | "
+        print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['solver_iters']} | "
+              f"{r['gw_coarsen']} | "
+              f"{r['iteration_s']:.3f} | "
               f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {100 * r['gw_fraction']:.1f} | "
               f"{r['env_steps_per_s']:,.0f} |")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import os
 import sys
-from typing import Callable
+from typing import Callable, Optional
 
 
 class UsageError(Exception):
@@ -16,15 +16,16 @@ class UsageError(Exception):
 RESUMABLE_CHANGES = ("num_iterations",)
 
 
-def check_run_dir(run_dir: str, config_json: str, resume: bool) -> None:
+def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
     """A new run needs a new directory; `--resume` needs one started with the same config, up
-    to `RESUMABLE_CHANGES`."""
+    to `RESUMABLE_CHANGES`. A field that the stored config lacks (written before the field
+    existed) counts as its value in `defaults`."""
     config_path = os.path.join(run_dir, "config.json")
     if resume:
         if not os.path.isfile(config_path):
             raise UsageError(f"--resume: no run to resume in {run_dir}")
         with open(config_path) as f:
-            old = json.load(f)
+            old = {**(defaults or {}), **json.load(f)}
         new = json.loads(config_json)
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):

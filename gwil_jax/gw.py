@@ -371,7 +371,9 @@ def solve(
         kernel entries; on smooth trajectories the result is no worse (at T = 1000, k = 8
         with `epsilon=1e-5`, polished: 1.00000–1.00002 × POT's exact CG on 5 benchmark pairs,
         its local minimum; ~3× faster than k = 1 on 2 CPU cores, 20× on a GPU, unpolished).
-        Not for spaces whose neighbouring steps are far apart: a block then is not one place.
+        Not for spaces whose neighbouring steps are far apart: a block then is not one place
+        (the main job's cartpole under random actions, every 4th step, T = 250: k = 2 costs 2 %
+        GW² at the median, 42 % at worst; experiments/gw_loop_solver.py).
       polish: "cg" only: end with one Frank-Wolfe step towards the vertex that sorting the
         plan's matches gives (`_polish`; exact line search, so GW² never rises). On the
         benchmark's pairs at T = 1000 it takes the plan from 1.035 to 1.00000–1.00002 × POT's GW².

@@ -60,6 +60,10 @@ class GWILConfig:
     distance_scale: str = "own"
     solver_iters: int = 40
     sinkhorn_iters: int = 50
+    # `gw.solve`'s coarsen (solve on every k-th compared step, then refine and polish) and its
+    # final epsilon (None: the solver's default); experiments/gw_loop_solver.py measures them.
+    gw_coarsen: int = 1
+    gw_epsilon: Optional[float] = None
     # What one agent step is paid. "distortion": the mean squared distortion of its matches (its
     # share of -GW² over its mass; with the uniform measure T_A × the paper's reward), so every
     # step costs on one scale whatever the episode's length, and an episode that ends early (the
@@ -94,7 +98,10 @@ class GWILConfig:
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
-                                "num_iterations", "replay_capacity", "num_eval_envs"))
+                                "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "solver_iters",
+                                "sinkhorn_iters"))
+        if self.gw_epsilon is not None and not self.gw_epsilon > 0:
+            raise ValueError(f"gw_epsilon must be positive, got {self.gw_epsilon!r}")
         if self.num_envs * self.episode_length > self.replay_capacity:
             raise ValueError("one iteration's episodes must fit in the replay buffer")
 
@@ -156,7 +163,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
     T, k = cfg.episode_length, cfg.subsample
     solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
-                                             sinkhorn_iters=cfg.sinkhorn_iters))
+                                             sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
+                                             epsilon=cfg.gw_epsilon))
     rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b))
 
     def init(key):

@@ -84,6 +84,10 @@ def parse(argv):
     p.add_argument("--subsample", type=int, help="GW on every k-th step")
     p.add_argument("--updates-per-iteration", type=int)
     p.add_argument("--solver", choices=["cg", "entropic"])
+    p.add_argument("--solver-iters", type=int, help="GW outer (Frank-Wolfe) iterations (default 40)")
+    p.add_argument("--sinkhorn-iters", type=int, help="Sinkhorn iterations per GW linear step (default 50)")
+    p.add_argument("--gw-coarsen", type=int, help="solve GW on every k-th compared step, then refine (default 1)")
+    p.add_argument("--gw-epsilon", type=float, help="the GW linear step's final entropic epsilon")
     p.add_argument("--measure", choices=["uniform", "ramp"], help="mass of each step in GW: uniform (the paper) "
                                                                      "or ramp (∝ step index: later steps weigh more)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
@@ -132,7 +136,9 @@ def config_from(args) -> GWILConfig:
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
-                        ("external_reward_weight", "external_reward_weight")):
+                        ("external_reward_weight", "external_reward_weight"), ("gw_coarsen", "gw_coarsen"),
+                        ("gw_epsilon", "gw_epsilon"), ("solver_iters", "solver_iters"),
+                        ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
     try:
@@ -196,7 +202,8 @@ def run(args) -> dict:
     run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
-    cli.check_run_dir(run_dir, cfg_json, args.resume)
+    defaults = json.loads(json.dumps(dataclasses.asdict(GWILConfig()), default=str))
+    cli.check_run_dir(run_dir, cfg_json, args.resume, defaults)
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
                                                     args.seeds, args.devices)  # validates first

@@ -1,5 +1,6 @@
 """The main job end to end on CPU with a tiny config, its resume, and its bad-input paths."""
 
+import dataclasses
 import json
 import os
 
@@ -7,7 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gwil_jax import demos, evaluate, policy, run, video
+from gwil_jax import cli, demos, evaluate, policy, run, video
+from gwil_jax.gwil import GWILConfig
 
 PENDULUM_DEMO = os.path.join(os.path.dirname(__file__), "..", "experiments", "demos", "pendulum_swingup.npz")
 
@@ -74,12 +76,13 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
     cases = [
         (["--pair", "pendulum_hopper"], "unknown pair"),
         (["--demo", str(tmp_path / "missing.npz")], "not found"),
+        (["--gw-coarsen", "0"], "gw_coarsen must be at least 1"),
         (["--expert-env", "cheetah_run", "--agent-env", "walker_walk", "--pair", None], None),
     ]
     wrong_dims = str(tmp_path / "cheetah.npz")
     demos.save(wrong_dims, demos.Demo(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     base = tiny(demo_path, tmp_path / "fresh")
-    for extra, message in cases[:2]:
+    for extra, message in cases[:3]:
         with pytest.raises(SystemExit) as e:
             run.main(base + extra)
         err = capsys.readouterr().err.strip()
@@ -159,9 +162,7 @@ def test_expert_distance_scale_sees_a_shrunk_copy():
 def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_alike(demo_path):
     """'share' is the paper's reward (Σ_j r_j = -GW²); 'distortion' is it over the step's mass, so an
     episode that ends early is not paid more per step for being short. Both ≤ 0, zero after the end."""
-    import dataclasses
-
-    from gwil_jax.gwil import GWILConfig, make_gwil
+    from gwil_jax.gwil import make_gwil
 
     cfg = GWILConfig(num_envs=2, episode_length=12, subsample=2, replay_capacity=100, step_reward="share")
     rng = np.random.default_rng(0)
@@ -200,3 +201,14 @@ def test_shipped_maze_policy_reaches_the_goal():
     act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
     ep = evaluate.mjx_episode(act, "point_mass_maze_reflected", jax.random.PRNGKey(0), 300)
     assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
+
+
+def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
+    cfg = json.loads(json.dumps(dataclasses.asdict(GWILConfig()), default=str))
+    older = {k: v for k, v in cfg.items() if k != "gw_coarsen"}  # written before the field existed
+    (tmp_path / "config.json").write_text(json.dumps(older))
+    cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True, defaults=cfg)
+    with pytest.raises(cli.UsageError, match="another config"):
+        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, gw_coarsen=2)), resume=True, defaults=cfg)
+    with pytest.raises(cli.UsageError, match="another config"):  # without defaults, a missing field differs
+        cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True)
