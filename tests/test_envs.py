@@ -142,7 +142,8 @@ def test_reflected_maze_is_the_mirror_image(mazes):
     walls = lambda env: np.asarray(env.mj_model.geom_pos[[env.mj_model.geom(f"wall{i}").id for i in range(5)]])  # noqa: E731
     np.testing.assert_allclose(walls(mirrored), walls(plain) * np.array([1, -1, 1]))
 
-    a, b = plain.reset(jax.random.PRNGKey(0)), mirrored.reset(jax.random.PRNGKey(1))
+    # Jitted: MJX's reset run op by op takes ~25 s on 2 CPU cores, compiled ~2 s.
+    a, b = jax.jit(plain.reset)(jax.random.PRNGKey(0)), jax.jit(mirrored.reset)(jax.random.PRNGKey(1))
     np.testing.assert_allclose(b.obs, a.obs * R, atol=1e-6)
 
     @jax.jit
@@ -172,8 +173,8 @@ def test_reflected_maze_is_the_mirror_image(mazes):
 
 def test_maze_dense_reward_and_bad_reward_name():
     dense = envs.make("point_mass_maze", reward="dense")
-    state = dense.reset(jax.random.PRNGKey(0))
-    state = dense.step(state, jnp.array([0.0, -1.0]))  # into the corridor: progress > 0
+    state = jax.jit(dense.reset)(jax.random.PRNGKey(0))  # jitted, as above
+    state = jax.jit(dense.step)(state, jnp.array([0.0, -1.0]))  # into the corridor: progress > 0
     assert -1.0 < float(state.reward) < -0.9
     with pytest.raises(ValueError, match="reward must be"):
         envs.make("point_mass_maze", reward="shaped")
