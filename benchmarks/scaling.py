@@ -30,12 +30,15 @@ import time
 
 import jax
 
+import gw_solvers  # (beside this script: the GW benchmark's solver budgets)
+
 from gwil_jax import demos, run, sharding
 from gwil_jax.gwil import GWILConfig, make_gwil
 
 
-# What a coarsened solve runs with (benchmarks/gw_solvers.py's cg-coarse8 budget).
-COARSE_GW = dict(gw_epsilon=1e-5, solver_iters=60)
+# What a coarsened solve runs with: the GW benchmark's cg-coarse8 budget.
+COARSE_GW = dict(gw_epsilon=gw_solvers.OURS["cg-coarse8"]["epsilon"],
+                 solver_iters=gw_solvers.OURS["cg-coarse8"]["max_iters"])
 
 
 def _median_seconds(fn, *args, repeats):

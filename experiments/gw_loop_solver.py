@@ -4,13 +4,15 @@
 solves other problems: the pair's demo, every `--subsample`-th step (T = 250 for the GPU preset),
 against the agent's episodes. This builds those problems exactly as `GWIL.gw_rewards` does
 (features, measure, distance scale) for episodes of random actions, of the shipped GWIL
-policies and of the agent domain's own expert, and solves them with the loop's default
-(`gw_coarsen=1`) and coarsened variants (`gw.solve(coarsen=k)`, epsilon 1e-5, 60 iterations,
-polished: the GW bar's settings). For each variant: the median GW² over POT's exact CG (first
+policies and of the agent domain's own expert, and solves them with the loop's default (40
+Frank-Wolfe steps of 50 Sinkhorn iterations, no coarsening), coarsened variants
+(`gw.solve(coarsen=k)`, epsilon 1e-5, 60 iterations, polished: the GW bar's settings) and
+smaller budgets of steps and Sinkhorn iterations. For each variant: the median GW² over POT's exact CG (first
 `--pot-pairs` episodes, float64 on the CPU) and over the default (all episodes), how far its
 pseudo-rewards are from the default's (relative L2, and their correlation), and its seconds per
 batch on this machine (compile excluded). Times from a CPU are only a hint of a GPU's ratios:
-`benchmarks/scaling.py --gw-coarsen 1,2,4` measures the loop's split on the GPU.
+`benchmarks/scaling.py --solver-iters 40,20` (or `--gw-coarsen 1,2`) measures the loop's split on
+the GPU.
 
     python experiments/gw_loop_solver.py --pair pendulum_cartpole \\
         --policy experiments/policies/pendulum_cartpole-h100-ramp
@@ -39,12 +41,13 @@ from gwil_jax.gwil import GWILConfig, expert_features, make_gwil, trajectory_mea
 
 import gw_alignment  # noqa: E402  (its candidate trajectories: expert demo, policies)
 
+COARSE = dict(gw_epsilon=1e-5, solver_iters=60)  # the GW bar's budget for coarsened solves
 # name → GWILConfig fields of the GW solve; the first is the reference.
 VARIANTS = {
     "default": dict(),  # coarsen 1, 40 Frank-Wolfe steps of 50 Sinkhorn iterations, epsilon 1e-4
-    "coarsen 2": dict(gw_coarsen=2, gw_epsilon=1e-5, solver_iters=60),
-    "coarsen 4": dict(gw_coarsen=4, gw_epsilon=1e-5, solver_iters=60),
-    "coarsen 8": dict(gw_coarsen=8, gw_epsilon=1e-5, solver_iters=60),
+    "coarsen 2": dict(gw_coarsen=2, **COARSE),
+    "coarsen 4": dict(gw_coarsen=4, **COARSE),
+    "coarsen 8": dict(gw_coarsen=8, **COARSE),
     "20 Frank-Wolfe steps": dict(solver_iters=20),
     "25 Sinkhorn iterations": dict(sinkhorn_iters=25),
     "20 steps of 25 Sinkhorn": dict(solver_iters=20, sinkhorn_iters=25),
@@ -68,26 +71,28 @@ def episodes(cfg: GWILConfig, demo, policy_dirs, batch: int, seed: int):
     return ep, ["random actions"] * n_random + named
 
 
-def pot_cost(cfg: GWILConfig, demo, ep, i: int) -> float:
-    """POT's exact CG (float64) on episode i's problem as `gw_rewards` poses it."""
+def pot_costs(cfg: GWILConfig, demo, ep, count: int) -> np.ndarray:
+    """POT's exact CG (float64) on the first `count` episodes' problems as `gw_rewards` poses them."""
     import ot
 
     import envs
 
     agent, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
     x_e = jnp.asarray(expert_features(demo, expert, cfg))
-    feats = agent.features(ep["obs"][i : i + 1], ep["action"][i : i + 1], cfg.state_only)[0, :: cfg.subsample]
-    mask = ep["alive"][i, :: cfg.subsample] > 0
     scale = jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12) if cfg.distance_scale == "expert" \
         else None
     C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
-    C_a = np.asarray(gw.pairwise_distances(feats, mask, scale=scale), np.float64)
     a = np.asarray(trajectory_measure(jnp.ones(len(C_e), bool), cfg.measure), np.float64)
-    b = np.asarray(trajectory_measure(mask, cfg.measure), np.float64)
-    keep = b > 0
-    C_a, b = C_a[np.ix_(keep, keep)], b[keep]
-    _, log = ot.gromov.gromov_wasserstein(C_e, C_a, a / a.sum(), b / b.sum(), "square_loss", log=True)
-    return float(log["gw_dist"])
+    feats = agent.features(ep["obs"][:count], ep["action"][:count], cfg.state_only)[:, :: cfg.subsample]
+    costs = []
+    for x, alive in zip(feats, ep["alive"][:count, :: cfg.subsample] > 0):
+        C_a = np.asarray(gw.pairwise_distances(x, alive, scale=scale), np.float64)
+        b = np.asarray(trajectory_measure(alive, cfg.measure), np.float64)
+        keep = b > 0
+        _, log = ot.gromov.gromov_wasserstein(C_e, C_a[np.ix_(keep, keep)], a / a.sum(), b[keep] / b[keep].sum(),
+                                              "square_loss", log=True)
+        costs.append(float(log["gw_dist"]))
+    return np.array(costs)
 
 
 def main(argv=None):
@@ -109,7 +114,7 @@ def main(argv=None):
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     base = run.config_from(run.parse(["--pair", args.pair, "--preset", args.preset]))
     ep, names = episodes(base, demo, args.policy, args.batch, args.seed)
-    pot = np.array([pot_cost(base, demo, ep, i) for i in range(min(args.pot_pairs, args.batch))])
+    pot = pot_costs(base, demo, ep, min(args.pot_pairs, args.batch))
 
     rows, reference = [], None
     for name in args.variants.split(","):
