@@ -1,7 +1,8 @@
 """Wall-clock scaling of one GWIL iteration: its split into env rollout / GW / SAC updates.
 
 Starting from a base configuration (the first value of every list), each axis is varied on
-its own: number of parallel episodes, episode length, number of seeds (vmapped), solver.
+its own: number of parallel episodes, episode length, number of seeds (vmapped), solver, its
+Frank-Wolfe steps and coarsening, SAC updates per iteration.
 For every point: seconds per iteration (median of repeats, compile excluded), the seconds of
 the rollout alone and of GW alone, the updates as the rest, and env steps/s.
 
@@ -131,7 +132,7 @@ def main(argv=None):
     p.add_argument("--solver-iters", default="40", help="GW Frank-Wolfe iterations (coarsened solves: 60)")
     p.add_argument("--gw-coarsen", default="1", help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 "
                                                      "iterations (the GW bar's settings)")
-    p.add_argument("--updates", type=int, help="SAC updates per iteration (default: the preset's)")
+    p.add_argument("--updates", help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--devices", help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
     p.add_argument("--scale-by", choices=["episodes", "seeds"], default="episodes",
@@ -142,16 +143,13 @@ def main(argv=None):
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     base = dict(run.PRESETS[args.preset], expert_env=expert_env, agent_env=agent_env)
-    if args.updates is not None:
-        base["updates_per_iteration"] = args.updates
+    updates = [int(v) for v in args.updates.split(",")] if args.updates else [base["updates_per_iteration"]]
+    base["updates_per_iteration"] = updates[0]  # the device sweep's too
     device = jax.devices()[0].device_kind
     print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}; {args.pair}, preset {args.preset}")
     if args.devices:
         rows = device_sweep(args, base, demo, [int(v) for v in args.devices.split(",")])
-        os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-        with open(args.out, "w") as f:
-            json.dump(dict(device=device, devices_available=len(jax.devices()), pair=args.pair, rows=rows), f,
-                      indent=1)
+        _write_json(args.out, dict(device=device, devices_available=len(jax.devices()), pair=args.pair, rows=rows))
         print(f"wrote {args.out}")
         return
     axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
@@ -159,7 +157,8 @@ def main(argv=None):
             "seeds": [int(v) for v in args.seeds.split(",")],
             "solver": args.solver.split(","),
             "solver_iters": [int(v) for v in args.solver_iters.split(",")],
-            "gw_coarsen": [int(v) for v in args.gw_coarsen.split(",")]}
+            "gw_coarsen": [int(v) for v in args.gw_coarsen.split(",")],
+            "updates_per_iteration": updates}
     first = {axis: values[0] for axis, values in axes.items()}
     points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
     rows = []
@@ -171,28 +170,34 @@ def main(argv=None):
         row = dict(point, solver_iters=cfg.solver_iters, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
                    **measure(cfg, demo, point["seeds"], args.repeats))
         rows.append(row)
+        # After every point, so that a run cut short (a time limit) keeps the points it finished.
+        _write_json(args.out, dict(device=device, backend=jax.default_backend(), jax=jax.__version__,
+                                   pair=args.pair, rows=rows,
+                                   base=json.loads(json.dumps(base, default=lambda o: dataclasses.asdict(o)))))
         print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
               f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} "
               f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
               f"updates {row['updates_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
               f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
 
-    print("\n| envs | T | seeds | solver | GW steps | coarsen | s / iteration | rollout | GW | updates | GW % "
-          "| env steps/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| envs | T | seeds | solver | GW steps | coarsen | SAC updates | s / iteration | rollout | GW | updates "
+          "| GW % | env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['solver_iters']} | "
-              f"{r['gw_coarsen']} | "
+              f"{r['gw_coarsen']} | {r['updates']} | "
               f"{r['iteration_s']:.3f} | "
               f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {100 * r['gw_fraction']:.1f} | "
               f"{r['env_steps_per_s']:,.0f} |")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(dict(device=device, backend=jax.default_backend(), jax=jax.__version__, pair=args.pair,
-                       base=json.loads(json.dumps(base, default=lambda o: dataclasses.asdict(o))), rows=rows),
-                  f, indent=1)
     _plot(rows, axes, first, os.path.splitext(args.out)[0] + ".png")
     print(f"wrote {args.out}")
+
+
+def _write_json(path: str, record: dict) -> None:
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    with open(path + ".tmp", "w") as f:
+        json.dump(record, f, indent=1)
+    os.replace(path + ".tmp", path)
 
 
 def _plot(rows, axes, first, path):

@@ -34,6 +34,13 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
 
 
+def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) -> bool:
+    """Whether a run `elapsed_s` seconds in should stop rather than start a pass (an iteration and
+    its evaluation) expected to take `next_pass_s`: `--minutes` bounds the whole run, so the run ends
+    on the last pass that fits, not on the first one past the budget. No budget: never."""
+    return minutes is not None and elapsed_s + next_pass_s > 60.0 * minutes
+
+
 def write_config(run_dir: str, config_json: str) -> None:
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:

@@ -105,7 +105,8 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
                                                "when they divide evenly, else the episodes and SAC batches")
-    p.add_argument("--minutes", type=float, help="stop after this wall-clock budget (counted across resumes)")
+    p.add_argument("--minutes", type=float, help="wall-clock budget of training (counted across resumes): "
+                                                 "stop after the last iteration and evaluation that fit it")
     p.add_argument("--eval-every", type=int, default=5)
     p.add_argument("--checkpoint-every", type=int, default=10)
     p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
@@ -186,6 +187,11 @@ def _plot(rows, run_dir):
 def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None:
     """agent_vs_expert.mp4: one deterministic episode of `seed` beside the demonstration."""
     env, expert = jitted_task(cfg.agent_env)[0], envs.make(cfg.expert_env)
+    try:
+        video.check_renderer(env)  # before the agent's episode, which compiles for tens of seconds
+    except video.VideoUnavailable as e:
+        print(f"no video: {e}", file=sys.stderr)
+        return
     qpos = mjx_episode(policy.load(run_dir, seed), cfg.agent_env, jax.random.PRNGKey(0), cfg.episode_length).qpos
     try:
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
@@ -230,6 +236,7 @@ def run(args) -> dict:
                file=sys.stderr, disable=None)
     log = open(log_path, "a")
     eval_key = jax.random.PRNGKey(args.seed + 1)
+    eval_seconds = 0.0
     for i in bar:
         t_iter = time.time()
         state, metrics = iteration(state)
@@ -238,9 +245,11 @@ def run(args) -> dict:
         row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
                "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
                **{k: float(np.mean(v)) for k, v in metrics.items()}}
-        out_of_time = args.minutes is not None and row["seconds"] > 60 * args.minutes
+        out_of_time = cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds, args.minutes)
         if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
+            t_eval = time.time()
             ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)))
+            eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
             row.update({k: float(np.mean(v)) for k, v in ev.items()})
             row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
             row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
@@ -256,8 +265,8 @@ def run(args) -> dict:
         bar.set_postfix(gw2=f"{row['gw2']:.4f}", true=f"{row.get('eval/true_return', float('nan')):.1f}",
                         sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
         if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
+            policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
             checkpoint.save(mgr, done, state)
-            policy.save(run_dir, state.agent.actor)
         if out_of_time:
             break
     bar.close()

@@ -27,14 +27,23 @@ class VideoUnavailable(RuntimeError):
     """No OpenGL context for MuJoCo's renderer on this machine."""
 
 
-def render(task: envs.Task, qpos: np.ndarray, height: int = 240, width: int = 320, every: int = 4) -> np.ndarray:
-    """Frames (N, height, width, 3) uint8 of every `every`-th row of `qpos` (T, nq)."""
-    model = task.mj_model
+def _renderer(model: mujoco.MjModel, height: int, width: int) -> mujoco.Renderer:
     try:
-        renderer = mujoco.Renderer(model, height, width)
+        return mujoco.Renderer(model, height, width)
     except Exception as e:  # noqa: BLE001 - GL errors come as several types
         raise VideoUnavailable(f"MuJoCo could not open an OpenGL context ({type(e).__name__}: {e}); "
                                "set MUJOCO_GL=egl or MUJOCO_GL=osmesa") from None
+
+
+def check_renderer(task: envs.Task) -> None:
+    """Raise VideoUnavailable now if `task` cannot be rendered on this machine."""
+    _renderer(task.mj_model, 8, 8).close()
+
+
+def render(task: envs.Task, qpos: np.ndarray, height: int = 240, width: int = 320, every: int = 4) -> np.ndarray:
+    """Frames (N, height, width, 3) uint8 of every `every`-th row of `qpos` (T, nq)."""
+    model = task.mj_model
+    renderer = _renderer(model, height, width)
     data = mujoco.MjData(model)
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, task.render_camera) if task.render_camera else -1
     frames = []

@@ -216,3 +216,10 @@ def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
         cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, gw_coarsen=2)), resume=True, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):  # without defaults, a missing field differs
         cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True)
+
+
+def test_minutes_budget_stops_on_the_last_pass_that_fits():
+    assert not cli.out_of_time(498.0, 11.0, minutes=8.5)  # the next pass would end at 509 s ≤ 510 s
+    assert cli.out_of_time(500.0, 11.0, minutes=8.3)  # the next pass would end at 511 s > 498 s
+    assert not cli.out_of_time(1e9, 1e9, minutes=None)
+    assert cli.out_of_time(0.0, 0.1, minutes=0)
