@@ -10,6 +10,8 @@ import os
 from typing import Any, Optional
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 import orbax.checkpoint as ocp
 
 
@@ -28,11 +30,16 @@ def save(mgr: ocp.CheckpointManager, step: int, state: Any) -> None:
 
 
 def restore_latest(mgr: ocp.CheckpointManager, like: Any) -> Optional[Any]:
-    """The latest checkpoint, restored into the structure (and shapes) of `like`; None if none."""
+    """The latest checkpoint, restored into the structure (and shapes) of `like`; None if none.
+
+    Leaves come back on the default device uncommitted, like the outputs of a jitted init: orbax's
+    own arrays are committed to a device, and jit keys its cache on that, so a resumed run would
+    compile its step again (tens of seconds). A multi-device layout re-places the state after."""
     step = mgr.latest_step()
     if step is None:
         return None
-    abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, _pack(like))
-    packed = mgr.restore(step, args=ocp.args.StandardRestore(abstract))
+    host = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), _pack(like))  # a numpy target: numpy back
+    packed = mgr.restore(step, args=ocp.args.StandardRestore(host))
     leaves, treedef = jax.tree.flatten(like)
-    return treedef.unflatten([packed.get(f"leaf{i:05d}", x) for i, x in enumerate(leaves)])
+    return treedef.unflatten([jnp.asarray(packed[f"leaf{i:05d}"]) if f"leaf{i:05d}" in packed else x
+                              for i, x in enumerate(leaves)])

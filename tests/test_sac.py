@@ -132,3 +132,24 @@ def test_demo_loader_rejects_bad_files(tmp_path):
     pickle.dump({"obs": np.ones((4, 3)), "action": np.zeros((4, 1))}, open(pkl, "wb"))
     d = demos.load(str(pkl))
     assert d.obs.shape == (4, 3) and np.all(np.isnan(d.reward))
+
+
+def test_a_restored_state_reuses_the_compiled_step(tmp_path):
+    """orbax hands back device-committed arrays, which jit caches apart from a jitted init's: a
+    resumed run would compile its step again. restore_latest returns them as init made them."""
+    init = jax.jit(lambda key: {"w": jax.random.normal(key, (3,)), "n": jnp.zeros((), jnp.int32)})
+    step = jax.jit(lambda s: {"w": s["w"] * 2.0, "n": s["n"] + 1})
+    state = step(init(jax.random.PRNGKey(0)))
+    mgr = checkpoint.manager(str(tmp_path))
+    checkpoint.save(mgr, 1, state)
+    restored = checkpoint.restore_latest(mgr, state)
+    np.testing.assert_array_equal(restored["w"], state["w"])
+    assert int(restored["n"]) == 1 and restored["n"].dtype == jnp.int32
+    compiles = []
+    listener = lambda event, seconds, **kw: compiles.append(event) if "backend_compile" in event else None  # noqa: E731
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        jax.block_until_ready(step(restored))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
+    assert compiles == []
