@@ -223,3 +223,19 @@ def test_minutes_budget_stops_on_the_last_pass_that_fits():
     assert cli.out_of_time(500.0, 11.0, minutes=8.3)  # the next pass would end at 511 s > 498 s
     assert not cli.out_of_time(1e9, 1e9, minutes=None)
     assert cli.out_of_time(0.0, 0.1, minutes=0)
+
+
+def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tmp_path, monkeypatch):
+    import jax
+
+    before = jax.config.jax_compilation_cache_dir
+    try:
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "")
+        assert cli.use_compile_cache() is None  # empty: the user turned it off
+        monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", str(tmp_path / "mine"))
+        assert cli.use_compile_cache() == str(tmp_path / "mine")
+        monkeypatch.delenv("JAX_COMPILATION_CACHE_DIR")
+        monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))
+        assert cli.use_compile_cache() == str(tmp_path / "gwil_jax" / "jax") == jax.config.jax_compilation_cache_dir
+    finally:
+        jax.config.update("jax_compilation_cache_dir", before)
