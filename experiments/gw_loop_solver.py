@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from gwil_jax import demos, gw, run  # noqa: E402
-from gwil_jax.gwil import GWILConfig, expert_features, make_gwil, trajectory_measure  # noqa: E402
+from gwil_jax.gwil import GWILConfig, expert_side, make_gwil, trajectory_measure  # noqa: E402
 
 import gw_alignment  # noqa: E402  (its candidate trajectories: expert demo, policies)
 
@@ -77,12 +77,9 @@ def pot_costs(cfg: GWILConfig, demo, ep, count: int) -> np.ndarray:
 
     import envs
 
-    agent, expert = envs.make(cfg.agent_env), envs.make(cfg.expert_env)
-    x_e = jnp.asarray(expert_features(demo, expert, cfg))
-    scale = jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12) if cfg.distance_scale == "expert" \
-        else None
-    C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
-    a = np.asarray(trajectory_measure(jnp.ones(len(C_e), bool), cfg.measure), np.float64)
+    agent = envs.make(cfg.agent_env)
+    C_e, a, scale = expert_side(cfg, demo, envs.make(cfg.expert_env))  # as make_gwil poses it
+    C_e, a = np.asarray(C_e, np.float64), np.asarray(a, np.float64)
     feats = agent.features(ep["obs"][:count], ep["action"][:count], cfg.state_only)[:, :: cfg.subsample]
     costs = []
     for x, alive in zip(feats, ep["alive"][:count, :: cfg.subsample] > 0):

@@ -149,17 +149,28 @@ def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarra
     return feats[:: cfg.subsample]
 
 
+class ExpertSide(NamedTuple):
+    """The demonstration's half of every GW problem of a run."""
+
+    C_e: jax.Array  # (T_E / subsample,) ** 2 distances between the demo's features, max 1
+    a: jax.Array  # (T_E / subsample,) the demo's trajectory measure, sums to 1
+    agent_scale: Optional[jax.Array]  # () what agent distances are divided by; None: their own max
+
+
+def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
+    x_e = jnp.asarray(expert_features(demo, expert, cfg))
+    agent_scale = (jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12)
+                   if cfg.distance_scale == "expert" else None)
+    return ExpertSide(gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure),
+                      agent_scale)
+
+
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None) -> GWIL:
     """`split_batch` (from `gwil_jax.sharding`) places arrays with a leading batch axis of
     episodes or of SAC samples, to split them over devices; None keeps them where they are."""
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
-    expert = envs.make(cfg.expert_env)
-    x_e = jnp.asarray(expert_features(demo, expert, cfg))
-    C_e = gw.pairwise_distances(x_e)
-    agent_scale = (jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12)
-                   if cfg.distance_scale == "expert" else None)
-    a = trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure)
+    C_e, a, agent_scale = expert_side(cfg, demo, envs.make(cfg.expert_env))
     agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
     T, k = cfg.episode_length, cfg.subsample
     solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
