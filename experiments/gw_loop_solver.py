@@ -35,13 +35,17 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
 
 from gwil_jax import demos, gw, run  # noqa: E402
 from gwil_jax.gwil import GWILConfig, expert_side, make_gwil, trajectory_measure  # noqa: E402
 
 import gw_alignment  # noqa: E402  (its candidate trajectories: expert demo, policies)
+import gw_solvers  # noqa: E402  (the GW benchmark's solver budgets)
 
-COARSE = dict(gw_epsilon=1e-5, solver_iters=60)  # the GW bar's budget for coarsened solves
+# The GW bar's budget for coarsened solves, as benchmarks/scaling.py takes it.
+COARSE = dict(gw_epsilon=gw_solvers.OURS["cg-coarse8"]["epsilon"],
+              solver_iters=gw_solvers.OURS["cg-coarse8"]["max_iters"])
 # name → GWILConfig fields of the GW solve; the first is the reference.
 VARIANTS = {
     "default": dict(),  # coarsen 1, 40 Frank-Wolfe steps of 50 Sinkhorn iterations, epsilon 1e-4

@@ -189,11 +189,7 @@ def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None
     env, expert = jitted_task(cfg.agent_env)[0], envs.make(cfg.expert_env)
     try:
         video.check_renderer(env)  # before the agent's episode, which compiles for tens of seconds
-    except video.VideoUnavailable as e:
-        print(f"no video: {e}", file=sys.stderr)
-        return
-    qpos = mjx_episode(policy.load(run_dir, seed), cfg.agent_env, jax.random.PRNGKey(0), cfg.episode_length).qpos
-    try:
+        qpos = mjx_episode(policy.load(run_dir, seed), cfg.agent_env, jax.random.PRNGKey(0), cfg.episode_length).qpos
         path = video.agent_beside_expert(os.path.join(run_dir, "agent_vs_expert.mp4"), env, qpos, expert,
                                          demos.load(demo_path).obs)
         print(f"video: {path}", file=sys.stderr)
