@@ -2,7 +2,7 @@
 
 Starting from a base configuration (the first value of every list), each axis is varied on
 its own: number of parallel episodes, episode length, number of seeds (vmapped), solver, its
-Frank-Wolfe steps and coarsening, SAC updates per iteration.
+Frank-Wolfe steps, coarsening and starting plans, SAC updates per iteration.
 For every point: seconds per iteration (median of repeats, compile excluded), the seconds of
 the rollout alone and of GW alone, the updates as the rest, and env steps/s.
 
@@ -132,6 +132,7 @@ def main(argv=None):
     p.add_argument("--solver-iters", default="40", help="GW Frank-Wolfe iterations (coarsened solves: 60)")
     p.add_argument("--gw-coarsen", default="1", help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 "
                                                      "iterations (the GW bar's settings)")
+    p.add_argument("--gw-starts", default="1", help="gw.solve's starts (the main job's --gw-starts)")
     p.add_argument("--updates", help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--devices", help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
@@ -158,6 +159,7 @@ def main(argv=None):
             "solver": args.solver.split(","),
             "solver_iters": [int(v) for v in args.solver_iters.split(",")],
             "gw_coarsen": [int(v) for v in args.gw_coarsen.split(",")],
+            "gw_starts": [int(v) for v in args.gw_starts.split(",")],
             "updates_per_iteration": updates}
     first = {axis: values[0] for axis, values in axes.items()}
     points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
@@ -175,17 +177,17 @@ def main(argv=None):
                                    pair=args.pair, rows=rows,
                                    base=json.loads(json.dumps(base, default=lambda o: dataclasses.asdict(o)))))
         print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
-              f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} "
+              f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} starts={row['gw_starts']} "
               f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
               f"updates {row['updates_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
               f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
 
-    print("\n| envs | T | seeds | solver | GW steps | coarsen | SAC updates | s / iteration | rollout | GW | updates "
-          "| GW % | env steps/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| envs | T | seeds | solver | GW steps | coarsen | starts | SAC updates | s / iteration | rollout | GW "
+          "| updates | GW % | env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['solver_iters']} | "
-              f"{r['gw_coarsen']} | {r['updates']} | "
+              f"{r['gw_coarsen']} | {r['gw_starts']} | {r['updates']} | "
               f"{r['iteration_s']:.3f} | "
               f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {100 * r['gw_fraction']:.1f} | "
               f"{r['env_steps_per_s']:,.0f} |")

@@ -15,6 +15,10 @@ each trajectory measure and feature choice, with their true returns:
         --policy experiments/policies/pendulum_cartpole-h100-uniform
 
 A variant is aligned when the agent-domain expert has the lowest GW² of all candidates.
+`--restarts N` asks whether a ranking is the solver's doing: it also solves each problem with
+POT's exact conditional gradient from N + 2 starting plans (the independent plan a bᵀ, the
+time-aligned plan — step i of one matched to the same fraction of the other — and N random
+permutations of it) and reports the lowest GW² it finds (needs POT; minutes on a CPU).
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -33,9 +37,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import envs  # noqa: E402
-from gwil_jax import demos, policy, run  # noqa: E402
+from gwil_jax import demos, gw, policy, run  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
-from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil  # noqa: E402
+from gwil_jax.gwil import MEASURES, GWILConfig, expert_side, make_gwil, trajectory_measure  # noqa: E402
 
 
 PARTS = (0.5, 0.8, 0.95)
@@ -91,6 +95,20 @@ def as_episode(obs, action, length: int):
             "alive": jnp.asarray(alive[None], jnp.float32)}
 
 
+def lowest_over_starts(C_e, a, C_a, b, restarts: int, rng) -> float:
+    """The lowest GW² that POT's exact CG reaches from the independent plan, the time-aligned plan
+    and `restarts` random permutations of it (every start has marginals a, b)."""
+    import ot
+
+    C_e, a, C_a, b = (np.asarray(x, np.float64) for x in (C_e, a, C_a, b))
+    a, b = a / a.sum(), b / b.sum()
+    position_e, position_a = np.cumsum(a) - a / 2, np.cumsum(b) - b / 2  # each step's time, as a fraction
+    starts = [None, ot.emd_1d(position_e, position_a, a, b)]
+    starts += [ot.emd_1d(position_e, rng.permutation(position_a), a, b) for _ in range(restarts)]
+    return min(ot.gromov.gromov_wasserstein2(C_e, C_a, a, b, "square_loss", G0=g, max_iter=10_000,
+                                             tol_rel=1e-9, tol_abs=1e-9) for g in starts)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -99,6 +117,8 @@ def main(argv=None):
     p.add_argument("--distance-scale", choices=["own", "expert"], default="own")
     p.add_argument("--episode-length", type=int, help="agent episodes' horizon (default: the task's)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--gw-starts", type=int, default=1, help="the main job's --gw-starts")
+    p.add_argument("--restarts", type=int, default=0, help="also POT's CG from this many random starts + 2")
     p.add_argument("--out")
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
@@ -106,16 +126,25 @@ def main(argv=None):
     length = args.episode_length or envs.make(agent_env).episode_length
     trajs = candidates(agent_env, args.policy, args.seed, length)
     variants = [(m, s) for m in MEASURES for s in (False, True)]
+    agent = envs.make(agent_env)
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
     for measure, state_only in variants:
         # The GW problem exactly as the main job poses it (features, measure, distance scale).
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale,
-                         episode_length=length)
+                         episode_length=length, gw_starts=args.gw_starts)
         gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
+        side = expert_side(cfg, demo, envs.make(expert_env))
         for name, (obs, action, _) in trajs.items():
             table[name][col] = float(gw_of(as_episode(obs[:length], action[:length], length)))
+            if args.restarts:
+                x = agent.features(jnp.asarray(obs[:length]), jnp.asarray(action[:length]), state_only)
+                x = x[::args.subsample]
+                b = trajectory_measure(jnp.ones(x.shape[0], bool), measure)
+                table[name][f"{col} restarts"] = lowest_over_starts(
+                    side.C_e, side.a, gw.pairwise_distances(x, scale=side.agent_scale), b, args.restarts,
+                    np.random.default_rng(args.seed))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step episodes, every "
           f"{args.subsample}th step, distances "
@@ -125,14 +154,18 @@ def main(argv=None):
     for name, row in table.items():
         cells = " ".join(f"{row[c]:19.4f}{'*' if best[c] == name else ' '}" for c in cols)
         print(f"{name:44s} {row['true_return']:7.0f} {cells}")
+    if args.restarts:
+        print(f"POT's exact CG, lowest GW² over {args.restarts + 2} starting plans:")
+        for name, row in table.items():
+            print(f"{name:44s} {row['true_return']:7.0f} " + " ".join(f"{row[c + ' restarts']:19.4f} " for c in cols))
     aligned = {c: best[c] == "agent-domain expert demo" for c in cols}
     print("aligned (the agent-domain expert is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
     out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
-                   "distance_scale": args.distance_scale, "table": table,
-                   "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
+                   "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
+                   "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 
 if __name__ == "__main__":

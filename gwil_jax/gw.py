@@ -335,6 +335,7 @@ def solve(
     kernel_block: int = 25,
     coarsen: int = 1,
     polish: bool = True,
+    starts: int = 1,
 ) -> GWOutput:
     """Gromov-Wasserstein coupling between two metric-measure spaces (square loss).
 
@@ -377,6 +378,10 @@ def solve(
       polish: "cg" only: end with one Frank-Wolfe step towards the vertex that sorting the
         plan's matches gives (`_polish`; exact line search, so GW² never rises). On the
         benchmark's pairs at T = 1000 it takes the plan from 1.035 to 1.00000–1.00002 × POT's GW².
+      starts: solve from the first `starts` of `starting_plans` (1: the independent plan a bᵀ
+        only) and return the lowest GW² found, at `starts` × the cost. GW of a periodic
+        trajectory (a gait) has a local minimum per phase alignment: the walker expert's GW² to
+        the cheetah demo is 0.0276 from a bᵀ and 0.0233–0.0235 from 4 of 8 phases.
     Returns:
       GWOutput; all fields are arrays, so the result can be vmapped.
     """
@@ -387,6 +392,8 @@ def solve(
     sinkhorn_iters = (50 if cg else 30) if sinkhorn_iters is None else int(sinkhorn_iters)
     if max_iters < 1 or sinkhorn_iters < 1 or kernel_block < 1:
         raise ValueError("max_iters, sinkhorn_iters and kernel_block must be at least 1")
+    if int(starts) != starts or starts < 1:
+        raise ValueError(f"starts must be a positive integer, got {starts!r}")
     if int(coarsen) != coarsen or coarsen < 1:
         raise ValueError(f"coarsen must be a positive integer, got {coarsen!r}")
     if sinkhorn not in ("log", "kernel"):
@@ -398,17 +405,39 @@ def solve(
 
     C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
     if coarsen == 1:
-        return _solve(C_e, C_a, a, b, opts)
+        return _best_start(C_e, C_a, a, b, opts, starts)
     Ce_c, a_c, a_blocks = _blocks(C_e, a, coarsen)
     Ca_c, b_c, b_blocks = _blocks(C_a, b, coarsen)
-    coarse = _solve(Ce_c, Ca_c, a_c, b_c, opts._replace(polish=False))
+    coarse = _best_start(Ce_c, Ca_c, a_c, b_c, opts._replace(polish=False), starts)
     T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
     T, cost, marg_err = _finish(C_e, C_a, T, a, b, opts.polish)
     return coarse._replace(coupling=T, cost=cost, marginal_error=marg_err)
 
 
-def _solve(C_e, C_a, a, b, opts: _Options) -> GWOutput:
-    """`solve` at full resolution: the annealed Frank-Wolfe (or entropic) loop, then `_finish`."""
+def starting_plans(a: jax.Array, b: jax.Array, count: int) -> jax.Array:
+    """(count, n, m) plans with marginals a (n,), b (m,) to start `solve` from: the independent
+    plan a bᵀ, then `count - 1` monotone ("time-aligned") plans, the k-th with the agent's steps
+    rotated by k / (count - 1) of their number (a phase shift: the expert's first step is matched
+    to the agent's step k m / (count - 1), its last steps wrap round to the agent's first)."""
+    n, m = a.shape[0], b.shape[0]
+    plans = [jnp.outer(a, b)]
+    for k in range(count - 1):
+        order = jnp.roll(jnp.arange(m), -((k * m) // (count - 1)))
+        plans.append(jnp.zeros((n, m), jnp.float32).at[:, order].set(_monotone(a, b[order])))
+    return jnp.stack(plans)
+
+
+def _best_start(C_e, C_a, a, b, opts: _Options, starts: int) -> GWOutput:
+    if starts == 1:
+        return _solve(C_e, C_a, a, b, opts)
+    outs = jax.vmap(lambda T0: _solve(C_e, C_a, a, b, opts, T0))(starting_plans(a, b, starts))
+    best = jnp.argmin(outs.cost)
+    return jax.tree.map(lambda x: x[best], outs)
+
+
+def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
+    """`solve` at full resolution from plan T0 (default a bᵀ): the annealed Frank-Wolfe (or
+    entropic) loop, then `_finish`."""
     cg, max_iters, sinkhorn_iters = opts.cg, opts.max_iters, opts.sinkhorn_iters
     eps_init, eps_final, precision = opts.eps_init, opts.eps_final, opts.precision
     const = _const_term(C_e, C_a, a, b)
@@ -416,7 +445,7 @@ def _solve(C_e, C_a, a, b, opts: _Options) -> GWOutput:
     log_b = jnp.where(b > 0, jnp.log(jnp.where(b > 0, b, 1.0)), -jnp.inf)
     valid = (a > 0)[:, None] & (b > 0)[None, :]
 
-    T0 = jnp.outer(a, b)
+    T0 = jnp.outer(a, b) if T0 is None else T0
     CTC0 = _sandwich(C_e, T0, C_a, precision)
     init = _Carry(
         T=T0,

@@ -64,6 +64,11 @@ class GWILConfig:
     # final epsilon (None: the solver's default); experiments/gw_loop_solver.py measures them.
     gw_coarsen: int = 1
     gw_epsilon: Optional[float] = None
+    # Solve every episode's GW from this many of `gw.starting_plans` and keep the lowest: the
+    # independent plan, then phase-shifted time alignments. A gait's GW² has a local minimum per
+    # phase (the walker expert's to the cheetah demo: 0.0276 from 1 start, 0.0238 from 5); each
+    # start costs one more solve.
+    gw_starts: int = 1
     # What one agent step is paid. "distortion": the mean squared distortion of its matches (its
     # share of -GW² over its mass; with the uniform measure T_A × the paper's reward), so every
     # step costs on one scale whatever the episode's length, and an episode that ends early (the
@@ -98,7 +103,8 @@ class GWILConfig:
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
-                                "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "solver_iters",
+                                "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
+                                "solver_iters",
                                 "sinkhorn_iters"))
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
             raise ValueError(f"gw_epsilon must be positive, got {self.gw_epsilon!r}")
@@ -175,7 +181,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     T, k = cfg.episode_length, cfg.subsample
     solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
                                              sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
-                                             epsilon=cfg.gw_epsilon))
+                                             epsilon=cfg.gw_epsilon, starts=cfg.gw_starts))
     rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b))
 
     def init(key):

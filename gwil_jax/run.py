@@ -88,6 +88,8 @@ def parse(argv):
     p.add_argument("--sinkhorn-iters", type=int, help="Sinkhorn iterations per GW linear step (default 50)")
     p.add_argument("--gw-coarsen", type=int, help="solve GW on every k-th compared step, then refine (default 1)")
     p.add_argument("--gw-epsilon", type=float, help="the GW linear step's final entropic epsilon")
+    p.add_argument("--gw-starts", type=int, help="solve GW from this many starting plans and keep the lowest "
+                                                 "(default 1; periodic gaits have one local minimum per phase)")
     p.add_argument("--measure", choices=["uniform", "ramp"], help="mass of each step in GW: uniform (the paper) "
                                                                      "or ramp (∝ step index: later steps weigh more)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
@@ -138,7 +140,7 @@ def config_from(args) -> GWILConfig:
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("gw_coarsen", "gw_coarsen"),
-                        ("gw_epsilon", "gw_epsilon"), ("solver_iters", "solver_iters"),
+                        ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)

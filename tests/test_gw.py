@@ -186,6 +186,35 @@ def test_degenerate_inputs_stay_finite(name, xe, xa):
         assert np.all(np.isfinite(np.asarray(gw.pseudo_rewards(Ce, Ca, out.coupling))))
 
 
+def test_starting_plans_keep_the_marginals_and_start_with_the_independent_plan():
+    a = jnp.asarray(np.r_[np.arange(1.0, 8.0), 0.0, 0.0] / 28.0, jnp.float32)  # a ramp, two padded steps
+    b = jnp.asarray(np.random.default_rng(2).dirichlet(np.ones(6)), jnp.float32)
+    plans = np.asarray(gw.starting_plans(a, b, 4))
+    assert plans.shape == (4, 9, 6) and plans.min() >= 0.0
+    np.testing.assert_allclose(plans.sum(2), np.broadcast_to(a, (4, 9)), atol=1e-6)
+    np.testing.assert_allclose(plans.sum(1), np.broadcast_to(b, (4, 6)), atol=1e-6)
+    np.testing.assert_allclose(plans[0], np.outer(a, b), atol=1e-7)
+    assert len({p.tobytes() for p in plans}) == 4  # distinct phases
+
+
+def test_more_starts_find_the_phase_of_a_periodic_trajectory():
+    """A loop traced three times against a rotated, phase-shifted copy with one more dimension:
+    GW² has a local minimum per phase alignment. POT's CG from the independent plan stops in a
+    poor one; `starts=5` finds what POT finds from the best of the same five plans."""
+    s = 2 * np.pi * (3 * np.arange(T) / T)[:, None] + np.array([0.0, 2 * np.pi * 0.25])
+    curve = lambda s: np.stack([np.cos(s), np.sin(s), 0.5 * np.cos(2 * s), 0.3 * np.sin(3 * s)], -1)  # noqa: E731
+    rotation = np.linalg.qr(np.random.default_rng(0).normal(size=(4, 4)))[0]
+    Ce, Ca = _dist(curve(s[:, 0])[:, :3]), _dist(curve(s[:, 1]) @ rotation)
+    u = ot.unif(T)
+    pot = [ot.gromov.gromov_wasserstein2(np.asarray(Ce, np.float64), np.asarray(Ca, np.float64), u, u,
+                                         "square_loss", G0=np.asarray(p, np.float64))
+           for p in gw.starting_plans(jnp.asarray(u, jnp.float32), jnp.asarray(u, jnp.float32), 5)]
+    out = gw.solve(Ce, Ca, starts=5)
+    assert float(out.cost) <= 1.01 * min(pot) + 1e-6, (float(out.cost), pot)
+    assert float(out.cost) < 0.3 * pot[0], (float(out.cost), pot)
+    np.testing.assert_allclose(np.asarray(out.coupling).sum(1), u, atol=1e-4)
+
+
 def test_bad_arguments_raise_clear_errors():
     C = jnp.zeros((4, 4))
     with pytest.raises(ValueError, match="unknown GW method"):
@@ -194,5 +223,7 @@ def test_bad_arguments_raise_clear_errors():
         gw.solve(C, C, max_iters=0)
     with pytest.raises(ValueError, match="coarsen must be a positive integer"):
         gw.solve(C, C, coarsen=0)
+    with pytest.raises(ValueError, match="starts must be a positive integer"):
+        gw.solve(C, C, starts=0)
     with pytest.raises(AssertionError):
         gw.solve(C, jnp.zeros((4, 3)))
