@@ -381,7 +381,8 @@ def solve(
       starts: solve from the first `starts` of `starting_plans` (1: the independent plan a bᵀ
         only) and return the lowest GW² found, at `starts` × the cost. GW of a periodic
         trajectory (a gait) has a local minimum per phase alignment: the walker expert's GW² to
-        the cheetah demo is 0.0276 from a bᵀ and 0.0233–0.0235 from 4 of 8 phases.
+        the cheetah demo is 0.0276 from a bᵀ alone, 0.0233 with starts=5
+        (experiments/gw_alignment.py --pair cheetah_walker --gw-starts 5).
     Returns:
       GWOutput; all fields are arrays, so the result can be vmapped.
     """

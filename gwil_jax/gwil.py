@@ -66,7 +66,7 @@ class GWILConfig:
     gw_epsilon: Optional[float] = None
     # Solve every episode's GW from this many of `gw.starting_plans` and keep the lowest: the
     # independent plan, then phase-shifted time alignments. A gait's GW² has a local minimum per
-    # phase (the walker expert's to the cheetah demo: 0.0276 from 1 start, 0.0238 from 5); each
+    # phase (the walker expert's to the cheetah demo: 0.0276 from 1 start, 0.0233 from 5); each
     # start costs one more solve.
     gw_starts: int = 1
     # What one agent step is paid. "distortion": the mean squared distortion of its matches (its
