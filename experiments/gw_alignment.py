@@ -135,7 +135,7 @@ def main(argv=None):
                          episode_length=length, gw_starts=args.gw_starts)
         gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
-        side = expert_side(cfg, demo, envs.make(expert_env))
+        side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
         for name, (obs, action, _) in trajs.items():
             table[name][col] = float(gw_of(as_episode(obs[:length], action[:length], length)))
             if args.restarts:

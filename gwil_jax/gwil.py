@@ -104,8 +104,7 @@ class GWILConfig:
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
-                                "solver_iters",
-                                "sinkhorn_iters"))
+                                "solver_iters", "sinkhorn_iters"))
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
             raise ValueError(f"gw_epsilon must be positive, got {self.gw_epsilon!r}")
         if self.num_envs * self.episode_length > self.replay_capacity:
