@@ -4,7 +4,8 @@ Starting from a base configuration (the first value of every list), each axis is
 its own: number of parallel episodes, episode length, number of seeds (vmapped), solver, its
 Frank-Wolfe steps, coarsening and starting plans, SAC updates per iteration.
 For every point: seconds per iteration (median of repeats, compile excluded), the seconds of
-the rollout alone and of GW alone, the updates as the rest, and env steps/s.
+the rollout alone, of GW alone and of the SAC updates alone, the rest of the iteration (replay
+insert, reward scaling, and the noise between separately timed programs), and env steps/s.
 
     python benchmarks/scaling.py                                   # the GPU grid
     python benchmarks/scaling.py --num-envs 4,8 --episode-length 100 --seeds 1 --solver cg \\
@@ -35,6 +36,7 @@ import gw_solvers  # (beside this script: the GW benchmark's solver budgets)
 
 from gwil_jax import demos, run, sharding
 from gwil_jax.gwil import GWILConfig, make_gwil
+from gwil_jax.train import sac_updates
 
 
 # What a coarsened solve runs with: the GW benchmark's cg-coarse8 budget.
@@ -68,19 +70,24 @@ def _config(base: dict, **fields) -> GWILConfig:
 
 
 def measure(cfg: GWILConfig, demo, seeds: int, repeats: int) -> dict:
-    """Seconds of one full iteration and of its rollout and GW parts, `seeds` agents vmapped."""
+    """Seconds of one full iteration and of its rollout, GW and SAC-update parts, each timed
+    alone, `seeds` agents vmapped."""
     g, keys, state = _learning_state(cfg, demo, seeds, sharding.plan(1, seeds))
     iteration = jax.jit(jax.vmap(g.iteration))
     rollout = jax.jit(jax.vmap(lambda actor, k: g.rollout(actor, k, cfg.num_envs)))
     episodes = rollout(state.agent.actor, keys)
     gw_part = jax.jit(jax.vmap(g.gw_rewards))
+    updates = jax.jit(jax.vmap(lambda s, k: sac_updates(g.agent, s.agent, s.buffer, k, cfg.updates_per_iteration,
+                                                        cfg.sac.batch_size, enabled=True)[0]))
 
     total = _median_seconds(lambda s: iteration(s)[1], state, repeats=repeats)
     roll = _median_seconds(rollout, state.agent.actor, keys, repeats=repeats)
     gw_s = _median_seconds(gw_part, episodes, repeats=repeats)
+    filled = iteration(state)[0]  # one iteration's transitions in the buffer to sample from
+    updates_s = _median_seconds(updates, filled, keys, repeats=repeats)
     steps = seeds * cfg.num_envs * cfg.episode_length
-    return dict(iteration_s=total, rollout_s=roll, gw_s=gw_s, updates_s=max(total - roll - gw_s, 0.0),
-                gw_fraction=gw_s / total, env_steps_per_s=steps / total)
+    return dict(iteration_s=total, rollout_s=roll, gw_s=gw_s, updates_s=updates_s,
+                other_s=total - roll - gw_s - updates_s, gw_fraction=gw_s / total, env_steps_per_s=steps / total)
 
 
 def measure_devices(cfg: GWILConfig, demo, seeds: int, devices: int, repeats: int) -> dict:
@@ -179,17 +186,18 @@ def main(argv=None):
         print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
               f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} starts={row['gw_starts']} "
               f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
-              f"updates {row['updates_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
+              f"updates {row['updates_s']:.3f} + other {row['other_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
               f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
 
     print("\n| envs | T | seeds | solver | GW steps | coarsen | starts | SAC updates | s / iteration | rollout | GW "
-          "| updates | GW % | env steps/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "| updates | other | GW % | env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['solver_iters']} | "
               f"{r['gw_coarsen']} | {r['gw_starts']} | {r['updates']} | "
               f"{r['iteration_s']:.3f} | "
-              f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {100 * r['gw_fraction']:.1f} | "
+              f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {r['other_s']:+.3f} | "
+              f"{100 * r['gw_fraction']:.1f} | "
               f"{r['env_steps_per_s']:,.0f} |")
     _plot(rows, axes, first, os.path.splitext(args.out)[0] + ".png")
     print(f"wrote {args.out}")
