@@ -82,12 +82,11 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
         (["--demo", str(tmp_path / "missing.npz")], "not found"),
         (["--gw-coarsen", "0"], "gw_coarsen must be at least 1"),
         (["--gw-starts", "0"], "gw_starts must be at least 1"),
-        (["--expert-env", "cheetah_run", "--agent-env", "walker_walk", "--pair", None], None),
     ]
     wrong_dims = str(tmp_path / "cheetah.npz")
     demos.save(wrong_dims, demos.Demo(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     base = tiny(demo_path, tmp_path / "fresh")
-    for extra, message in cases[:4]:
+    for extra, message in cases:
         with pytest.raises(SystemExit) as e:
             run.main(base + extra)
         err = capsys.readouterr().err.strip()
