@@ -37,9 +37,9 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import envs  # noqa: E402
-from gwil_jax import demos, gw, policy, run  # noqa: E402
+from gwil_jax import demos, policy, run  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
-from gwil_jax.gwil import MEASURES, GWILConfig, expert_side, make_gwil, trajectory_measure  # noqa: E402
+from gwil_jax.gwil import MEASURES, GWILConfig, agent_side, expert_side, make_gwil  # noqa: E402
 
 
 PARTS = (0.5, 0.8, 0.95)
@@ -137,14 +137,13 @@ def main(argv=None):
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
         for name, (obs, action, _) in trajs.items():
-            table[name][col] = float(gw_of(as_episode(obs[:length], action[:length], length)))
+            ep = as_episode(obs[:length], action[:length], length)
+            table[name][col] = float(gw_of(ep))
             if args.restarts:
-                x = agent.features(jnp.asarray(obs[:length]), jnp.asarray(action[:length]), state_only)
-                x = x[::args.subsample]
-                b = trajectory_measure(jnp.ones(x.shape[0], bool), measure)
+                C_a, b = (np.asarray(v[0]) for v in agent_side(cfg, agent, ep, side.agent_scale))
+                keep = b > 0  # the steps before the episode's end
                 table[name][f"{col} restarts"] = lowest_over_starts(
-                    side.C_e, side.a, gw.pairwise_distances(x, scale=side.agent_scale), b, args.restarts,
-                    np.random.default_rng(args.seed))
+                    side.C_e, side.a, C_a[np.ix_(keep, keep)], b[keep], args.restarts, np.random.default_rng(args.seed))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step episodes, every "
           f"{args.subsample}th step, distances "

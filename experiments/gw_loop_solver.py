@@ -37,8 +37,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
 
-from gwil_jax import demos, gw, run  # noqa: E402
-from gwil_jax.gwil import GWILConfig, expert_side, make_gwil, trajectory_measure  # noqa: E402
+from gwil_jax import demos, run  # noqa: E402
+from gwil_jax.gwil import GWILConfig, agent_side, expert_side, make_gwil  # noqa: E402
 
 import gw_alignment  # noqa: E402  (its candidate trajectories: expert demo, policies)
 import gw_solvers  # noqa: E402  (the GW benchmark's solver budgets)
@@ -84,11 +84,9 @@ def pot_costs(cfg: GWILConfig, demo, ep, count: int) -> np.ndarray:
     agent = envs.make(cfg.agent_env)
     C_e, a, scale = expert_side(cfg, demo, envs.make(cfg.expert_env))  # as make_gwil poses it
     C_e, a = np.asarray(C_e, np.float64), np.asarray(a, np.float64)
-    feats = agent.features(ep["obs"][:count], ep["action"][:count], cfg.state_only)[:, :: cfg.subsample]
+    C_as, bs = agent_side(cfg, agent, {k: v[:count] for k, v in ep.items()}, scale)
     costs = []
-    for x, alive in zip(feats, ep["alive"][:count, :: cfg.subsample] > 0):
-        C_a = np.asarray(gw.pairwise_distances(x, alive, scale=scale), np.float64)
-        b = np.asarray(trajectory_measure(alive, cfg.measure), np.float64)
+    for C_a, b in zip(np.asarray(C_as, np.float64), np.asarray(bs, np.float64)):
         keep = b > 0
         _, log = ot.gromov.gromov_wasserstein(C_e, C_a[np.ix_(keep, keep)], a / a.sum(), b[keep] / b[keep].sum(),
                                               "square_loss", log=True)

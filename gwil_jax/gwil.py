@@ -170,6 +170,18 @@ def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
                       agent_scale)
 
 
+def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
+               agent_scale: Optional[jax.Array]) -> Tuple[jax.Array, jax.Array]:
+    """The agent episodes' half of their GW problems: C_a (n, m, m), the distances between each
+    episode's features on every `subsample`-th step (zero on steps after its end; divided by
+    `agent_scale`, or by their own max if None), and b (n, m), their trajectory measures (zero
+    after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
+    feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, :: cfg.subsample]
+    mask = ep["alive"][:, :: cfg.subsample] > 0
+    C_a = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=agent_scale))(feats, mask)
+    return C_a, trajectory_measure(mask, cfg.measure)
+
+
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None) -> GWIL:
     """`split_batch` (from `gwil_jax.sharding`) places arrays with a leading batch axis of
     episodes or of SAC samples, to split them over devices; None keeps them where they are."""
@@ -215,10 +227,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         the mass, so that under the ramp late steps are not penalised more for their larger mass
         (SAC does not observe time). A subsampled step's reward is spread over the k steps it
         stands for, as a per-step rate."""
-        feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, ::k]
-        mask = ep["alive"][:, ::k] > 0
-        C_a = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=agent_scale))(feats, mask)
-        b = trajectory_measure(mask, cfg.measure)
+        C_a, b = agent_side(cfg, env, ep, agent_scale)
+        mask = b > 0  # the steps before each episode's end
         out = solve(C_a, b)
         r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
