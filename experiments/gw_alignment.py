@@ -19,6 +19,7 @@ A variant is aligned when the agent-domain expert has the lowest GW² of all can
 POT's exact conditional gradient from N + 2 starting plans (the independent plan a bᵀ, the
 time-aligned plan — step i of one matched to the same fraction of the other — and N random
 permutations of it) and reports the lowest GW² it finds (needs POT; minutes on a CPU).
+`--solver entropic` ranks by the entropic GW of the paper code's config instead (ε = 5e-3).
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -119,6 +120,9 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--gw-starts", type=int, default=1, help="the main job's --gw-starts")
     p.add_argument("--restarts", type=int, default=0, help="also POT's CG from this many random starts + 2")
+    p.add_argument("--solver", choices=["cg", "entropic"], default="cg",
+                   help="the main job's --solver (the paper's code defaults to entropic, epsilon 5e-3)")
+    p.add_argument("--gw-epsilon", type=float, help="the main job's --gw-epsilon (default: the solver's)")
     p.add_argument("--out")
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
@@ -132,7 +136,8 @@ def main(argv=None):
         # The GW problem exactly as the main job poses it (features, measure, distance scale).
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale,
-                         episode_length=length, gw_starts=args.gw_starts)
+                         episode_length=length, gw_starts=args.gw_starts, solver=args.solver,
+                         gw_epsilon=args.gw_epsilon)
         gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
@@ -145,8 +150,8 @@ def main(argv=None):
                 table[name][f"{col} restarts"] = lowest_over_starts(
                     side.C_e, side.a, C_a[np.ix_(keep, keep)], b[keep], args.restarts, np.random.default_rng(args.seed))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
-    print(f"GW² to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step episodes, every "
-          f"{args.subsample}th step, distances "
+    print(f"GW² ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
+          f"episodes, every {args.subsample}th step, distances "
           f"scaled by the {args.distance_scale} max; lowest per column *")
     print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
@@ -164,6 +169,7 @@ def main(argv=None):
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
+                   "solver": args.solver, "gw_epsilon": args.gw_epsilon,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 

@@ -16,6 +16,7 @@ GW² to the demo (the video shows it), a choice made without the true reward.
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import csv
 import dataclasses
 import functools
@@ -234,6 +235,15 @@ def run(args) -> dict:
                file=sys.stderr, disable=None)
     log = open(log_path, "a")
     eval_key = jax.random.PRNGKey(args.seed + 1)
+    eval_keys = lambda done: jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)  # noqa: E731
+    first_eval = None
+    if start == 0 and cfg.warmup_iterations >= 1:
+        # Iteration 1 takes random actions and no SAC update, so the policy evaluated after it is
+        # the initial one: evaluate that on another thread now, and its compile overlaps the first
+        # iteration's (XLA compiles without holding the GIL) instead of following it.
+        pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
+        first_eval = pool.submit(evaluate, state, eval_keys(1))  # `state` bound now: the loop rebinds it
+        pool.shutdown(wait=False)  # the thread ends with this one evaluation
     eval_seconds = 0.0
     for i in bar:
         t_iter = time.time()
@@ -246,7 +256,10 @@ def run(args) -> dict:
         out_of_time = cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds, args.minutes)
         if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
             t_eval = time.time()
-            ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)))
+            if done == 1 and first_eval is not None:
+                ev = jax.device_get(first_eval.result())
+            else:
+                ev = jax.device_get(evaluate(state, eval_keys(done)))
             eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
             row.update({k: float(np.mean(v)) for k, v in ev.items()})
             row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]

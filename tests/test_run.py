@@ -4,6 +4,8 @@ import dataclasses
 import json
 import os
 
+import chex
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -51,6 +53,15 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     np.testing.assert_allclose(np.mean(rows[-1]["eval/gw2_per_seed"]), rows[-1]["eval/gw2"], rtol=1e-6)
     # pseudo-return: the training episodes' summed pseudo-rewards, -T_A × GW² (step_reward='distortion').
     assert rows[-1]["pseudo_return"] < 0
+    # Row 1's evaluation ran on another thread, of the initial state: iteration 1 (random actions,
+    # no SAC update) must leave the policy as it was, so that this is the evaluation after it.
+    cfg = dataclasses.replace(run.config_from(run.parse(tiny(demo_path, run_dir))), num_iterations=1)
+    _, layout, init, iteration, evaluate_ = run.compiled(cfg, demo_path, 2, None)  # the run's, cached
+    first = init(layout.place(jax.random.split(jax.random.PRNGKey(0), 2)))
+    after, _ = iteration(first)
+    chex.assert_trees_all_equal(first.agent.actor, after.agent.actor)
+    ev = evaluate_(after, jax.random.split(jax.random.fold_in(jax.random.PRNGKey(1), 1), 2))
+    np.testing.assert_allclose(rows[0]["eval/gw2_per_seed"], np.asarray(ev["eval/gw2"]), rtol=1e-6)
 
     # The learned policy as a plain NumPy function, run in our task and in dm_control's.
     act = policy.load(str(run_dir), seed=1)
