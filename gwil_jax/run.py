@@ -237,10 +237,12 @@ def run(args) -> dict:
     eval_key = jax.random.PRNGKey(args.seed + 1)
     eval_keys = lambda done: jax.random.split(jax.random.fold_in(eval_key, done), args.seeds)  # noqa: E731
     first_eval = None
-    if start == 0 and cfg.warmup_iterations >= 1:
+    if start == 0 and cfg.warmup_iterations >= 1 and layout.layout != "episodes":
         # Iteration 1 takes random actions and no SAC update, so the policy evaluated after it is
         # the initial one: evaluate that on another thread now, and its compile overlaps the first
-        # iteration's (XLA compiles without holding the GIL) instead of following it.
+        # iteration's (XLA compiles without holding the GIL) instead of following it. Not where
+        # both programs hold cross-device collectives ("episodes"): two of those launched from
+        # two threads may queue in different orders on different devices and wait on each other.
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         first_eval = pool.submit(evaluate, state, eval_keys(1))  # `state` bound now: the loop rebinds it
         pool.shutdown(wait=False)  # the thread ends with this one evaluation
