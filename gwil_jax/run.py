@@ -42,7 +42,7 @@ PAIRS = {
 # What a pair needs beyond the paper's settings (explicit flags still win). The maze compares
 # states with the ramp measure and the demo's distance scale over 300-step episodes: the one
 # variant found under which the expert's path cut short scores better the further it goes, and
-# better than random actions past half way (README, "The maze"); with uniform mass over 1000
+# better than random actions past half way (experiments/README.md, "The maze"); with uniform mass over 1000
 # steps, stopping short anywhere scores worse than flailing. Its rewards also need more SAC
 # updates per env step than the CPU preset's default gives.
 PAIR_SETTINGS = {
@@ -58,13 +58,13 @@ PRESETS = {
                 replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
 }
 
-# Reached the goal on 2 CPU cores from iteration 190 (README); 128 updates per iteration did not.
+# Reached the goal on 2 CPU cores from iteration 190 (experiments/README.md); 128 updates per iteration did not.
 _MAZE_CPU = dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250)
 PAIR_PRESETS = {
     ("maze_reflected", "cpu"): _MAZE_CPU,
     # The CPU preset (its replay and batch too), with more iterations for a GPU's pace (~0.5 s
     # each). Not yet run on a GPU; 16 episodes with 600 updates of batch 1024 reached no goal on
-    # an H100 in 300 iterations (README).
+    # an H100 in 300 iterations (experiments/README.md).
     ("maze_reflected", "gpu"): dict(_MAZE_CPU, num_iterations=600, replay_capacity=PRESETS["cpu"]["replay_capacity"],
                                     sac=PRESETS["cpu"]["sac"]),
 }

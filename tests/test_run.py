@@ -210,7 +210,7 @@ def test_pair_settings_apply_under_flags():
 
 
 def test_shipped_maze_policy_reaches_the_goal():
-    """The GWIL policy learned on the CPU with the maze's pair settings (README), in our MJX task."""
+    """The GWIL policy learned on the CPU with the maze's pair settings (experiments/README.md), in our MJX task."""
     import jax
 
     act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
