@@ -1,8 +1,8 @@
 """Does a longer cart slide beat the cartpole expert in GW² to the pendulum demo?
 
 The ramp-measure GWIL agents (H100, stop 8) leave the pole hanging and slide the cart, then
-rest (experiments/README.md, "What the GPU runs taught us"). With each trajectory's distances divided by its
-own max, the slide already scores below the expert; with the demo's max
+rest (experiments/README.md, "What the GPU runs taught us"). With each trajectory's distances
+divided by its own max, the slide already scores below the expert; with the demo's max
 (`--distance-scale expert`) it scores a little above. This stretches each learned slide's cart
 position and velocity by a factor k (same timing, pole and actions unchanged: features only, not
 a simulated episode) and prints GW² under the ramp measure for both scales, beside the expert's:

@@ -42,9 +42,9 @@ PAIRS = {
 # What a pair needs beyond the paper's settings (explicit flags still win). The maze compares
 # states with the ramp measure and the demo's distance scale over 300-step episodes: the one
 # variant found under which the expert's path cut short scores better the further it goes, and
-# better than random actions past half way (experiments/README.md, "The maze"); with uniform mass over 1000
-# steps, stopping short anywhere scores worse than flailing. Its rewards also need more SAC
-# updates per env step than the CPU preset's default gives.
+# better than random actions past half way (experiments/README.md, "The maze"); with uniform
+# mass over 1000 steps, stopping short anywhere scores worse than flailing. Its rewards also need
+# more SAC updates per env step than the CPU preset's default gives.
 PAIR_SETTINGS = {
     "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
 }
@@ -58,7 +58,8 @@ PRESETS = {
                 replay_capacity=1_000_000, sac=sac.SACConfig(batch_size=1024)),
 }
 
-# Reached the goal on 2 CPU cores from iteration 190 (experiments/README.md); 128 updates per iteration did not.
+# Reached the goal on 2 CPU cores from iteration 190 (experiments/README.md); 128 updates per
+# iteration did not.
 _MAZE_CPU = dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250)
 PAIR_PRESETS = {
     ("maze_reflected", "cpu"): _MAZE_CPU,

@@ -210,9 +210,8 @@ def test_pair_settings_apply_under_flags():
 
 
 def test_shipped_maze_policy_reaches_the_goal():
-    """The GWIL policy learned on the CPU with the maze's pair settings (experiments/README.md), in our MJX task."""
-    import jax
-
+    """The GWIL policy learned on the CPU with the maze's pair settings (experiments/README.md),
+    in our MJX task."""
     act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
     ep = evaluate.mjx_episode(act, "point_mass_maze_reflected", jax.random.PRNGKey(0), 300)
     assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
