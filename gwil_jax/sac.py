@@ -36,6 +36,19 @@ class SACConfig:
     reward_scale: float = 1.0
     critic_layer_norm: bool = True  # LayerNorm after each hidden layer of the critics
 
+    def __post_init__(self):
+        if not self.hidden or any(int(w) != w or w < 1 for w in self.hidden):
+            raise ValueError(f"hidden must be one or more positive layer widths, got {self.hidden!r}")
+        for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not 0 <= self.discount < 1:
+            raise ValueError(f"discount must be in [0, 1), got {self.discount!r}")
+        if not 0 < self.tau <= 1:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau!r}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, got {self.batch_size}")
+
 
 class MLP(nn.Module):
     features: Sequence[int]

@@ -209,6 +209,19 @@ def test_pair_settings_apply_under_flags():
     assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (False, "uniform", "own", 1000)
 
 
+def test_sac_flags_override_the_preset_and_reject_bad_values():
+    cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "gpu", "--hidden", "1024,1024",
+                                     "--lr", "1e-4", "--init-alpha", "0.1", "--discount", "0.98"]))
+    assert (cfg.sac.hidden, cfg.sac.init_alpha, cfg.sac.discount) == ((1024, 1024), 0.1, 0.98)
+    assert cfg.sac.actor_lr == cfg.sac.critic_lr == cfg.sac.alpha_lr == 1e-4
+    assert cfg.sac.batch_size == 256  # the pair's preset, untouched
+    for flags, message in ((["--hidden", "256,x"], "comma-separated"), (["--hidden", "0"], "hidden"),
+                           (["--lr", "0"], "actor_lr"), (["--discount", "1"], "discount"),
+                           (["--batch-size", "0"], "batch_size")):
+        with pytest.raises(cli.UsageError, match=message):
+            run.config_from(run.parse(["--pair", "maze_reflected", *flags]))
+
+
 def test_shipped_maze_policy_reaches_the_goal():
     """The GWIL policy learned on the CPU with the maze's pair settings (experiments/README.md),
     in our MJX task."""
