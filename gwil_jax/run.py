@@ -63,9 +63,9 @@ PRESETS = {
 _MAZE_CPU = dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250)
 PAIR_PRESETS = {
     ("maze_reflected", "cpu"): _MAZE_CPU,
-    # The CPU preset (its replay and batch too), with more iterations for a GPU's pace (~0.5 s
-    # each). Not yet run on a GPU; 16 episodes with 600 updates of batch 1024 reached no goal on
-    # an H100 in 300 iterations (experiments/README.md).
+    # The CPU preset (its replay and batch too), with more iterations for a GPU's pace (0.56-0.83 s
+    # each on an H100, where 1 of 12 seeds reached the goal in 5 minutes); 16 episodes with 600
+    # updates of batch 1024 reached none in 300 iterations (experiments/README.md).
     ("maze_reflected", "gpu"): dict(_MAZE_CPU, num_iterations=600, replay_capacity=PRESETS["cpu"]["replay_capacity"],
                                     sac=PRESETS["cpu"]["sac"]),
 }

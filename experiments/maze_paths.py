@@ -1,0 +1,74 @@
+"""Where do a run's point masses go? Per seed: goal reached, corridor progress, closest approach.
+
+GW² says how well a path matches the maze demo, not how far along the U it gets. This rolls out
+every seed's deterministic policy of each `--policy` run directory in our MJX
+`point_mass_maze_reflected` (the start is fixed, so one episode says it all), for the run's own
+episode length, beside the reflected maze's expert demo, and reads the positions: whether the
+goal disc was reached and in how many steps, the furthest and the final progress along the
+corridor's centre line (`envs.maze.corridor_progress`: 0 at the start, 0.5 at the middle of the
+crossing at the far end of the arms, 1 at the goal), and the closest straight-line approach to
+the goal (the start is 0.44 away).
+
+    python experiments/maze_paths.py --policy experiments/policies/maze_reflected-h100-4seeds
+
+Prints a table and writes JSON (default experiments/results/maze_paths.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import envs  # noqa: E402
+from envs import maze  # noqa: E402
+from gwil_jax import demos, policy  # noqa: E402
+from gwil_jax.evaluate import mjx_episode  # noqa: E402
+
+TASK = "point_mass_maze_reflected"
+
+
+def path_summary(task: maze.PointMassMaze, positions: np.ndarray, reached: bool) -> dict:
+    """Summary of one episode's point-mass positions (T, 2)."""
+    progress = np.asarray(jax.vmap(lambda p: maze.corridor_progress(p, task.waypoints))(jnp.asarray(positions)))
+    to_goal = np.linalg.norm(positions - np.asarray(task.goal), axis=1)
+    return {"goal": bool(reached), "steps": int(len(positions)), "max_progress": float(progress.max()),
+            "final_progress": float(progress[-1]), "closest_to_goal": float(to_goal.min()),
+            "final_position": [float(v) for v in positions[-1]]}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
+    p.add_argument("--out", default=os.path.join("experiments", "results", "maze_paths.json"))
+    args = p.parse_args(argv)
+    task = envs.make(TASK)
+    d = demos.load(os.path.join("experiments", "demos", f"{TASK}.npz"))
+    # obs = (velocity, position, goal); a demo shorter than the task's episodes ended at the goal.
+    rows = {"reflected maze expert demo": path_summary(task, d.obs[:, 2:4], reached=len(d.obs) < task.episode_length)}
+    for run_dir in args.policy:
+        cfg = json.load(open(os.path.join(run_dir, "config.json")))
+        if cfg["agent_env"] != TASK:
+            p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
+        for s in range(cfg["seeds"]):
+            ep = mjx_episode(policy.load(run_dir, s), TASK, jax.random.PRNGKey(0), cfg["episode_length"])
+            rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = path_summary(
+                task, ep.qpos[:, :2], reached=ep.total > 0)
+    print(f"{'point mass':40s} {'goal':>5s} {'steps':>6s} {'furthest':>9s} {'final':>6s} {'closest':>8s}")
+    for name, r in rows.items():
+        print(f"{name:40s} {'yes' if r['goal'] else 'no':>5s} {r['steps']:6d} {r['max_progress']:9.2f} "
+              f"{r['final_progress']:6.2f} {r['closest_to_goal']:8.2f}")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"rows": rows, "device": jax.devices()[0].device_kind}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
