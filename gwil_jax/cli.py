@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import sys
@@ -32,6 +33,34 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+
+
+def add_sac_flags(p: argparse.ArgumentParser) -> None:
+    """The flags that set `sac.SACConfig` fields over a preset's (`sac_overrides` reads them)."""
+    p.add_argument("--hidden", help="SAC's hidden layer widths, comma-separated, for actor and critics alike "
+                                    "(default: the preset's, 256,256)")
+    p.add_argument("--lr", type=float, help="Adam learning rate of actor, critics and temperature alike")
+    p.add_argument("--init-alpha", type=float, help="SAC's initial temperature (default 1.0)")
+    p.add_argument("--discount", type=float, help="SAC's discount (default 0.99)")
+    p.add_argument("--batch-size", type=int, help="SAC's minibatch size (default: the preset's)")
+
+
+def sac_overrides(args) -> dict:
+    """The `sac.SACConfig` fields that `add_sac_flags`' flags set; ValueError for a bad --hidden."""
+    out = {}
+    if args.hidden is not None:
+        try:
+            out["hidden"] = tuple(int(w) for w in args.hidden.split(","))
+        except ValueError:
+            raise ValueError(f"--hidden takes comma-separated layer widths such as 256,256, not {args.hidden!r}")
+    if args.lr is not None:
+        if not args.lr > 0:  # before SACConfig, whose message would name actor_lr
+            raise ValueError(f"--lr must be positive, got {args.lr}")
+        out.update(actor_lr=args.lr, critic_lr=args.lr, alpha_lr=args.lr)
+    for flag in ("init_alpha", "discount", "batch_size"):
+        if getattr(args, flag) is not None:
+            out[flag] = getattr(args, flag)
+    return out
 
 
 def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) -> bool:

@@ -105,13 +105,7 @@ def parse(argv):
                    help="divide pseudo-rewards by the std of all inserted so far (default) or of the batch, "
                         "or not at all; never centred")
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
-    p.add_argument("--hidden", help="SAC's hidden layer widths, comma-separated, for actor and critics alike "
-                                    "(default 256,256; the paper's code: 1024,1024)")
-    p.add_argument("--lr", type=float, help="Adam learning rate of actor, critics and temperature (default 3e-4; "
-                                            "the paper's code: 1e-4)")
-    p.add_argument("--init-alpha", type=float, help="SAC's initial temperature (default 1.0; the paper's code: 0.1)")
-    p.add_argument("--discount", type=float, help="SAC's discount (default 0.99)")
-    p.add_argument("--batch-size", type=int, help="SAC's minibatch size")
+    cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
@@ -154,26 +148,10 @@ def config_from(args) -> GWILConfig:
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
     try:
-        kw["sac"] = dataclasses.replace(kw["sac"], **sac_overrides(args))
+        kw["sac"] = dataclasses.replace(kw["sac"], **cli.sac_overrides(args))
         return GWILConfig(**kw)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
-
-
-def sac_overrides(args) -> dict:
-    """The `SACConfig` fields that SAC's flags set (the others keep the preset's values)."""
-    out = {}
-    if args.hidden is not None:
-        try:
-            out["hidden"] = tuple(int(w) for w in args.hidden.split(","))
-        except ValueError:
-            raise ValueError(f"--hidden takes comma-separated layer widths such as 256,256, not {args.hidden!r}")
-    if args.lr is not None:
-        out.update(actor_lr=args.lr, critic_lr=args.lr, alpha_lr=args.lr)
-    for flag in ("init_alpha", "discount", "batch_size"):
-        if getattr(args, flag) is not None:
-            out[flag] = getattr(args, flag)
-    return out
 
 
 @functools.lru_cache(maxsize=4)

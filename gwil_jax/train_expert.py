@@ -83,6 +83,7 @@ def parse(argv):
     p.add_argument("--episode-length", type=int, help="default: the task's (1000)")
     p.add_argument("--action-repeat", type=int, help="task steps per policy step (default: per task, else 1)")
     p.add_argument("--minutes", type=float, help="stop training after this wall-clock budget")
+    cli.add_sac_flags(p)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-every", type=int, default=200, help="iterations between evaluations")
     p.add_argument("--checkpoint-every", type=int, default=500, help="iterations between checkpoints")
@@ -104,6 +105,7 @@ def config_from(args) -> train.TrainConfig:
         if getattr(args, flag) is not None:
             kw[field] = getattr(args, flag)
     try:
+        kw["sac"] = dataclasses.replace(kw["sac"], **cli.sac_overrides(args))
         return train.TrainConfig(**kw)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None

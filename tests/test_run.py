@@ -10,7 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gwil_jax import cli, demos, evaluate, policy, run, video
+from gwil_jax import cli, demos, evaluate, policy, run, train_expert, video
 from gwil_jax.gwil import GWILConfig
 
 PENDULUM_DEMO = os.path.join(os.path.dirname(__file__), "..", "experiments", "demos", "pendulum_swingup.npz")
@@ -216,10 +216,14 @@ def test_sac_flags_override_the_preset_and_reject_bad_values():
     assert cfg.sac.actor_lr == cfg.sac.critic_lr == cfg.sac.alpha_lr == 1e-4
     assert cfg.sac.batch_size == 256  # the pair's preset, untouched
     for flags, message in ((["--hidden", "256,x"], "comma-separated"), (["--hidden", "0"], "hidden"),
-                           (["--lr", "0"], "actor_lr"), (["--discount", "1"], "discount"),
+                           (["--lr", "0"], "--lr must be positive"), (["--discount", "1"], "discount"),
                            (["--batch-size", "0"], "batch_size")):
         with pytest.raises(cli.UsageError, match=message):
             run.config_from(run.parse(["--pair", "maze_reflected", *flags]))
+    # The experts' CLI takes the same flags.
+    expert_cfg = train_expert.config_from(train_expert.parse(["--env", "cartpole_swingup", "--preset", "gpu",
+                                                              "--init-alpha", "0.5"]))
+    assert (expert_cfg.sac.init_alpha, expert_cfg.sac.actor_lr, expert_cfg.sac.batch_size) == (0.5, 1e-3, 1024)
 
 
 def test_shipped_maze_policy_reaches_the_goal():
