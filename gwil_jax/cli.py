@@ -46,7 +46,7 @@ def add_sac_flags(p: argparse.ArgumentParser) -> None:
 
 
 def sac_overrides(args) -> dict:
-    """The `sac.SACConfig` fields that `add_sac_flags`' flags set; ValueError for a bad --hidden."""
+    """The `sac.SACConfig` fields that `add_sac_flags`' flags set; ValueError for a bad --hidden or --lr."""
     out = {}
     if args.hidden is not None:
         try:
