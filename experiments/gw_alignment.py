@@ -20,6 +20,9 @@ POT's exact conditional gradient from N + 2 starting plans (the independent plan
 time-aligned plan — step i of one matched to the same fraction of the other — and N random
 permutations of it) and reports the lowest GW² it finds (needs POT; minutes on a CPU).
 `--solver entropic` ranks by the entropic GW of the paper code's config instead (ε = 5e-3).
+`--agent-obs-dims 1,2,4` compares only those observation dimensions of the agent's episodes (for
+cartpole the pole's: zz, xz, angular velocity, the pendulum's own three): does the objective align
+once the cart is out of the picture?
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -110,6 +113,13 @@ def lowest_over_starts(C_e, a, C_a, b, restarts: int, rng) -> float:
                                              tol_rel=1e-9, tol_abs=1e-9) for g in starts)
 
 
+def index_list(text: str):
+    try:
+        return [int(d) for d in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -123,12 +133,20 @@ def main(argv=None):
     p.add_argument("--solver", choices=["cg", "entropic"], default="cg",
                    help="the main job's --solver (the paper's code defaults to entropic, epsilon 5e-3)")
     p.add_argument("--gw-epsilon", type=float, help="the main job's --gw-epsilon (default: the solver's)")
+    p.add_argument("--agent-obs-dims", type=index_list, help="agent observation dimensions to compare, e.g. 1,2,4 "
+                   "(default: all)")
     p.add_argument("--out")
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     length = args.episode_length or envs.make(agent_env).episode_length
+    obs_size = envs.make(agent_env).observation_size
+    if args.agent_obs_dims and not all(0 <= d < obs_size for d in args.agent_obs_dims):
+        p.error(f"--agent-obs-dims must lie in 0..{obs_size - 1}")
     trajs = candidates(agent_env, args.policy, args.seed, length)
+    if args.agent_obs_dims:
+        # Every task compares `base.Task.features` (obs, then action), so slicing obs here is exact.
+        trajs = {name: (obs[:, args.agent_obs_dims], action, ret) for name, (obs, action, ret) in trajs.items()}
     variants = [(m, s) for m in MEASURES for s in (False, True)]
     agent = envs.make(agent_env)
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
@@ -152,7 +170,7 @@ def main(argv=None):
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
           f"episodes, every {args.subsample}th step, distances "
-          f"scaled by the {args.distance_scale} max; lowest per column *")
+          f"scaled by the {args.distance_scale} max, agent obs dims {args.agent_obs_dims or 'all'}; lowest per column *")
     print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
     for name, row in table.items():
@@ -169,7 +187,7 @@ def main(argv=None):
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
-                   "solver": args.solver, "gw_epsilon": args.gw_epsilon,
+                   "solver": args.solver, "gw_epsilon": args.gw_epsilon, "agent_obs_dims": args.agent_obs_dims,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 
