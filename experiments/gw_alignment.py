@@ -169,8 +169,8 @@ def main(argv=None):
                     side.C_e, side.a, C_a[np.ix_(keep, keep)], b[keep], args.restarts, np.random.default_rng(args.seed))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
-          f"episodes, every {args.subsample}th step, distances "
-          f"scaled by the {args.distance_scale} max, agent obs dims {args.agent_obs_dims or 'all'}; lowest per column *")
+          f"episodes, every {args.subsample}th step, distances scaled by the {args.distance_scale} max, "
+          f"agent obs dims {args.agent_obs_dims or 'all'}; lowest per column *")
     print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
     for name, row in table.items():
