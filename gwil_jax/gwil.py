@@ -28,13 +28,16 @@ from gwil_jax.replay import Transition
 from gwil_jax.train import require_positive, sac_updates
 
 
-MEASURES = ("uniform", "ramp")
+MEASURES = ("uniform", "ramp", "mixed")
 STEP_REWARDS = ("distortion", "share")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
     """(T,) probability weights of a trajectory's steps, zero where `mask` (T,) is False:
-    "uniform" over valid steps, or "ramp": ∝ 1, 2, …, T (step index + 1)."""
+    "uniform" over valid steps, "ramp": ∝ 1, 2, …, T (step index + 1), or "mixed": the mean of
+    the two (the first steps keep half their uniform mass, the last get 1.5×)."""
+    if kind == "mixed":
+        return 0.5 * (trajectory_measure(mask, "uniform") + trajectory_measure(mask, "ramp"))
     w = mask.astype(jnp.float32)
     if kind == "ramp":
         w = w * jnp.arange(1, mask.shape[-1] + 1, dtype=jnp.float32)
@@ -53,6 +56,8 @@ class GWILConfig:
     # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
     # index, so that where an episode ends up weighs most; uniform mass cannot tell a trajectory
     # from its time reversal (a swing-up from "rest, then swing": experiments/gw_alignment.py).
+    # "mixed": their mean, so that a path which returns to its start still pays for it (the
+    # maze's "up the first arm and back" ties the expert under the ramp alone).
     measure: str = "uniform"
     # Distances of each trajectory divided by "own" max (the paper's: GW then cannot tell a
     # trajectory from a shrunk copy of it, e.g. a maze path that stops short), or by the "expert"

@@ -32,7 +32,7 @@ import numpy as np
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.evaluate import jitted_task, mjx_episode
-from gwil_jax.gwil import GWILConfig, make_gwil
+from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil
 
 PAIRS = {
     "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
@@ -92,8 +92,8 @@ def parse(argv):
     p.add_argument("--gw-epsilon", type=float, help="the GW linear step's final entropic epsilon")
     p.add_argument("--gw-starts", type=int, help="solve GW from this many starting plans and keep the lowest "
                                                  "(default 1; periodic gaits have one local minimum per phase)")
-    p.add_argument("--measure", choices=["uniform", "ramp"], help="mass of each step in GW: uniform (the paper) "
-                                                                     "or ramp (∝ step index: later steps weigh more)")
+    p.add_argument("--measure", choices=MEASURES, help="mass of each step in GW: uniform (the paper), ramp "
+                                                         "(∝ step index: later steps weigh more) or mixed (their mean)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,

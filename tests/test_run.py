@@ -144,15 +144,17 @@ def test_ramp_measure_tells_a_trajectory_from_its_time_reversal():
     np.testing.assert_allclose(trajectory_measure(mask, "uniform"), [0.2] * 5 + [0] * 3, rtol=1e-6)
     np.testing.assert_allclose(trajectory_measure(mask, "ramp"), [1 / 15, 2 / 15, 3 / 15, 4 / 15, 5 / 15, 0, 0, 0],
                                rtol=1e-6)
+    mixed = [0.5 / 5 + 0.5 * k / 15 for k in range(1, 6)] + [0] * 3  # the mean of the two
+    np.testing.assert_allclose(trajectory_measure(mask, "mixed"), mixed, rtol=1e-6)
     t = np.linspace(0, 1, 40)
     x = np.stack([np.cos(6 * t) * (1 - t), np.sin(6 * t) * (1 - t)], 1)  # a spiral into its centre
     C, C_rev = gw.pairwise_distances(jnp.asarray(x)), gw.pairwise_distances(jnp.asarray(x[::-1].copy()))
     full = jnp.ones(40, bool)
     costs = {}
-    for kind in ("uniform", "ramp"):
+    for kind in ("uniform", "ramp", "mixed"):
         w = trajectory_measure(full, kind)
         costs[kind] = float(gw.solve(C, C_rev, a=w, b=w).cost)
-    assert costs["uniform"] < 1e-4 and costs["ramp"] > 100 * max(costs["uniform"], 1e-6), costs
+    assert costs["uniform"] < 1e-4 and min(costs["ramp"], costs["mixed"]) > 100 * max(costs["uniform"], 1e-6), costs
 
     cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu", "--measure", "ramp",
                                      "--distance-scale", "expert"]))
