@@ -139,16 +139,15 @@ def main(argv=None):
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
-    length = args.episode_length or envs.make(agent_env).episode_length
-    obs_size = envs.make(agent_env).observation_size
-    if args.agent_obs_dims and not all(0 <= d < obs_size for d in args.agent_obs_dims):
-        p.error(f"--agent-obs-dims must lie in 0..{obs_size - 1}")
+    agent = envs.make(agent_env)
+    length = args.episode_length or agent.episode_length
+    if args.agent_obs_dims and not all(0 <= d < agent.observation_size for d in args.agent_obs_dims):
+        p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
     trajs = candidates(agent_env, args.policy, args.seed, length)
     if args.agent_obs_dims:
         # Every task compares `base.Task.features` (obs, then action), so slicing obs here is exact.
         trajs = {name: (obs[:, args.agent_obs_dims], action, ret) for name, (obs, action, ret) in trajs.items()}
     variants = [(m, s) for m in MEASURES for s in (False, True)]
-    agent = envs.make(agent_env)
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
     for measure, state_only in variants:
         # The GW problem exactly as the main job poses it (features, measure, distance scale).
