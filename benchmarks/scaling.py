@@ -11,6 +11,13 @@ insert, reward scaling, and the noise between separately timed programs), and en
     python benchmarks/scaling.py --num-envs 4,8 --episode-length 100 --seeds 1 --solver cg \\
         --updates 8 --repeats 1                                     # CPU smoke
 
+`--pair` starts from the main job's configuration of that pair and `--preset` (its
+`PAIR_SETTINGS` and pair presets, e.g. the maze's states-only ramp measure and 600 updates); the
+axes' flags still set episodes, length and seeds, so the maze's GPU main job is
+
+    python benchmarks/scaling.py --pair maze_reflected --num-envs 4 --episode-length 300 --seeds 4 \
+        --solver cg
+
 With `--devices 1,2,4,8` it measures device scaling instead: seconds per iteration and env
 steps/s at fixed work per device (weak: `--scale-by` episodes or seeds multiplied by the device
 count) and at fixed global work (strong), with the efficiencies t(1)/t(n) and t(1)/(n t(n)).
@@ -150,7 +157,10 @@ def main(argv=None):
 
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
-    base = dict(run.PRESETS[args.preset], expert_env=expert_env, agent_env=agent_env)
+    # The main job's configuration of this pair and preset (`run.config_from` without flags), so
+    # that e.g. `--pair maze_reflected` times the maze's states-only, ramp-measure iteration.
+    base = dict(run.PRESETS[args.preset], **run.PAIR_PRESETS.get((args.pair, args.preset), {}),
+                **run.PAIR_SETTINGS.get(args.pair, {}), expert_env=expert_env, agent_env=agent_env)
     updates = [int(v) for v in args.updates.split(",")] if args.updates else [base["updates_per_iteration"]]
     base["updates_per_iteration"] = updates[0]  # the device sweep's too
     device = jax.devices()[0].device_kind
