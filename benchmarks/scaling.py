@@ -15,7 +15,7 @@ insert, reward scaling, and the noise between separately timed programs), and en
 `PAIR_SETTINGS` and pair presets, e.g. the maze's states-only ramp measure and 600 updates); the
 axes' flags still set episodes, length and seeds, so the maze's GPU main job is
 
-    python benchmarks/scaling.py --pair maze_reflected --num-envs 4 --episode-length 300 --seeds 4 \
+    python benchmarks/scaling.py --pair maze_reflected --num-envs 4 --episode-length 300 --seeds 4 \\
         --solver cg
 
 With `--devices 1,2,4,8` it measures device scaling instead: seconds per iteration and env
@@ -159,8 +159,8 @@ def main(argv=None):
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     # The main job's configuration of this pair and preset (`run.config_from` without flags), so
     # that e.g. `--pair maze_reflected` times the maze's states-only, ramp-measure iteration.
-    base = dict(run.PRESETS[args.preset], **run.PAIR_PRESETS.get((args.pair, args.preset), {}),
-                **run.PAIR_SETTINGS.get(args.pair, {}), expert_env=expert_env, agent_env=agent_env)
+    base = {**run.PRESETS[args.preset], **run.PAIR_PRESETS.get((args.pair, args.preset), {}),
+            **run.PAIR_SETTINGS.get(args.pair, {}), "expert_env": expert_env, "agent_env": agent_env}
     updates = [int(v) for v in args.updates.split(",")] if args.updates else [base["updates_per_iteration"]]
     base["updates_per_iteration"] = updates[0]  # the device sweep's too
     device = jax.devices()[0].device_kind
