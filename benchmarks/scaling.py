@@ -157,10 +157,9 @@ def main(argv=None):
 
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
-    # The main job's configuration of this pair and preset (`run.config_from` without flags), so
-    # that e.g. `--pair maze_reflected` times the maze's states-only, ramp-measure iteration.
-    base = {**run.PRESETS[args.preset], **run.PAIR_PRESETS.get((args.pair, args.preset), {}),
-            **run.PAIR_SETTINGS.get(args.pair, {}), "expert_env": expert_env, "agent_env": agent_env}
+    # The main job's configuration of this pair and preset, so that e.g. `--pair maze_reflected`
+    # times the maze's states-only, ramp-measure iteration.
+    base = dict(run.preset_config(args.pair, args.preset), expert_env=expert_env, agent_env=agent_env)
     updates = [int(v) for v in args.updates.split(",")] if args.updates else [base["updates_per_iteration"]]
     base["updates_per_iteration"] = updates[0]  # the device sweep's too
     device = jax.devices()[0].device_kind

@@ -71,6 +71,11 @@ PAIR_PRESETS = {
 }
 
 
+def preset_config(pair: Optional[str], preset: str) -> dict:
+    """GWILConfig fields of a preset with a pair's own preset and settings over it (no flags)."""
+    return {**PRESETS[preset], **PAIR_PRESETS.get((pair, preset), {}), **PAIR_SETTINGS.get(pair, {})}
+
+
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m gwil_jax.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -135,8 +140,7 @@ def config_from(args) -> GWILConfig:
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be at least 1, got {args.seeds}")
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    kw = {**PRESETS[preset], **PAIR_PRESETS.get((args.pair, preset), {}), **PAIR_SETTINGS.get(args.pair, {}),
-          "expert_env": expert_env, "agent_env": agent_env}
+    kw = {**preset_config(args.pair, preset), "expert_env": expert_env, "agent_env": agent_env}
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("state_only", "state_only"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
