@@ -35,6 +35,12 @@ class Episode(NamedTuple):
         return float(self.reward.sum())
 
 
+def action_at(act, obs: np.ndarray, t: int) -> np.ndarray:
+    """`act`'s action for obs at step t of its episode: a time-aware policy (`horizon` set,
+    trained with --observe-time) is given t, any other callable only obs."""
+    return act(obs, step=t) if getattr(act, "horizon", None) else act(obs)
+
+
 @functools.lru_cache(maxsize=8)
 def jitted_task(name: str):
     """`(task, jit(reset), jit(step))` of a registered task, made once per process: every fresh
@@ -52,7 +58,7 @@ def mjx_episode(act, env_name: str, key, max_steps: Optional[int] = None, action
     for t in range(max_steps or env.episode_length):
         qpos, obs = np.asarray(state.pipeline_state.qpos), np.asarray(state.obs)
         if t % action_repeat == 0:
-            action = np.asarray(act(obs))
+            action = np.asarray(action_at(act, obs, t))
         state = step(state, jnp.asarray(action))
         rows.append((qpos, obs, action, float(state.reward)))
         if float(state.done):
@@ -78,7 +84,8 @@ def dm_control_returns(act, name, episodes, seed):
         ts, total, t = env.reset(), 0.0, 0
         while not ts.last():
             if t % repeat == 0:
-                action = act(np.concatenate([np.ravel(v) for v in ts.observation.values()]))
+                obs = np.concatenate([np.ravel(v) for v in ts.observation.values()])
+                action = action_at(act, obs, t)
             ts, t = env.step(action), t + 1
             total += ts.reward
         out.append(total)

@@ -89,6 +89,11 @@ class GWILConfig:
     # > 0 and an agent learns to avoid the maze's goal to go on collecting them).
     normalize: str = "buffer"
     external_reward_weight: float = 0.0
+    # Append the episode's elapsed fraction t / T to what SAC observes (not to GW's features), and
+    # end the return at the horizon. A step's pseudo-reward depends on where in the episode it
+    # falls (the expert's path is traversed in time), so without t the same state is paid
+    # differently on the way out and on the way back, and SAC's critic averages the two.
+    observe_time: bool = False
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
     replay_capacity: int = 1_000_000
@@ -193,16 +198,25 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
     C_e, a, agent_scale = expert_side(cfg, demo, envs.make(cfg.expert_env))
-    agent = sac.make_sac(env.observation_size, env.action_size, cfg.sac)
     T, k = cfg.episode_length, cfg.subsample
+    obs_size = env.observation_size + int(cfg.observe_time)
+    agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
     solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
                                              sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
                                              epsilon=cfg.gw_epsilon, starts=cfg.gw_starts))
     rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b))
 
+    def policy_obs(obs, t):
+        """What SAC sees: obs (..., d_obs) at step t (an int, or steps broadcast against obs's
+        leading axes), with t / T appended if the config observes time."""
+        if not cfg.observe_time:
+            return obs
+        frac = jnp.broadcast_to(jnp.asarray(t, jnp.float32) / T, obs.shape[:-1])
+        return jnp.concatenate([obs, frac[..., None]], -1)
+
     def init(key):
         k_agent, key = jax.random.split(key)
-        return GWILState(agent.init(k_agent), replay.init(cfg.replay_capacity, env.observation_size, env.action_size),
+        return GWILState(agent.init(k_agent), replay.init(cfg.replay_capacity, obs_size, env.action_size),
                          key, jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros(3))
 
     def rollout(actor, key, n, deterministic=False, random=False):
@@ -210,10 +224,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         k_reset, k_steps = jax.random.split(key)
         first = split(jax.vmap(env.reset)(jax.random.split(k_reset, n)))
 
-        def one_step(carry, k):
+        def one_step(carry, xs):
             state, alive = carry
+            k, t = xs
             k_pol, k_rand = jax.random.split(k)
-            policy = agent.act(actor, state.obs, k_pol, deterministic=deterministic)
+            policy = agent.act(actor, policy_obs(state.obs, t), k_pol, deterministic=deterministic)
             action = jnp.where(random, jax.random.uniform(k_rand, policy.shape, minval=-1.0, maxval=1.0), policy)
             nxt = jax.vmap(env.step)(state, action)
             out = dict(obs=state.obs, action=action, next_obs=nxt.obs, reward=nxt.reward, done=nxt.done, alive=alive)
@@ -221,7 +236,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
                 out["speed"] = nxt.metrics["reward/speed"]
             return (nxt, alive * (1.0 - nxt.done)), out
 
-        _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), jax.random.split(k_steps, T))
+        _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), (jax.random.split(k_steps, T), jnp.arange(T)))
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
     def gw_rewards(ep):
@@ -256,8 +271,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             std = jnp.maximum(jnp.sqrt(m2 / jnp.maximum(count, 1.0)), 1e-8)
         reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
         flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        batch = Transition(flat(ep["obs"]), flat(ep["action"]), flat(reward), flat(1.0 - ep["done"]),
-                           flat(ep["next_obs"]), flat(alive))
+        steps_t = jnp.arange(T)  # (T,), broadcast over the episodes
+        obs, next_obs = policy_obs(ep["obs"], steps_t), policy_obs(ep["next_obs"], steps_t + 1)
+        discount = 1.0 - ep["done"]
+        if cfg.observe_time:  # the horizon is part of the state: nothing follows step T - 1
+            discount = discount.at[:, -1].set(0.0)
+        batch = Transition(flat(obs), flat(ep["action"]), flat(reward), flat(discount), flat(next_obs), flat(alive))
         buffer = replay.insert(state.buffer, batch)
 
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,

@@ -2,6 +2,7 @@
 
     act = gwil_jax.policy.load("runs/pendulum_cartpole-…")     # seed 0 of the run
     action = act(obs)                                           # (d_obs,) or (n, d_obs) → [-1, 1]
+    action = act(obs, step=t)                                   # a run with --observe-time: t of the episode
 
 `gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json`;
 `gwil_jax.train_expert` writes its one actor the same way, so an expert's run loads too.
@@ -11,7 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-from typing import Callable
+from typing import Callable, Optional
 
 import flax.serialization
 import jax
@@ -31,12 +32,14 @@ def save(run_dir: str, actor_params) -> None:
     os.replace(tmp, os.path.join(run_dir, POLICY_FILE))
 
 
-def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`,
     or of the expert of a `gwil_jax.train_expert` run (one seed).
 
-    The function carries `env_name` (the task it acts in) and `action_repeat` (task steps
-    each action is held for, as in training; 1 for GWIL agents)."""
+    The function carries `env_name` (the task it acts in), `action_repeat` (task steps each
+    action is held for, as in training; 1 for GWIL agents) and `horizon`: for a run with
+    `--observe-time`, its episode length T, and the function then needs `step`, the index of
+    the episode's step (it sees obs and step / T); None otherwise (`step` is ignored)."""
     config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
     for path in (config_path, policy_path):
         if not os.path.isfile(path):
@@ -48,7 +51,9 @@ def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
         raise ValueError(f"seed {seed} out of range: the run trained {seeds} seed(s)")
     env_name = cfg["env"] if expert else cfg["agent_env"]
     env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
-    agent = sac.make_sac(env.observation_size, env.action_size, sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
+    horizon = cfg["episode_length"] if cfg.get("observe_time") else None
+    agent = sac.make_sac(env.observation_size + (horizon is not None), env.action_size,
+                         sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
 
     def actor_of(key):
@@ -61,9 +66,15 @@ def load(run_dir: str, seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
         params = jax.tree.map(lambda x: x[seed], params)
     act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))
 
-    def policy(obs: np.ndarray) -> np.ndarray:
-        return np.asarray(act(np.asarray(obs, np.float32)))
+    def policy(obs: np.ndarray, step: Optional[int] = None) -> np.ndarray:
+        obs = np.asarray(obs, np.float32)
+        if horizon is not None:
+            if step is None:
+                raise ValueError(f"this policy observes time: pass step, the episode's step index (of {horizon})")
+            obs = np.concatenate([obs, np.full(obs.shape[:-1] + (1,), step / horizon, np.float32)], -1)
+        return np.asarray(act(obs))
 
     policy.env_name = env_name
     policy.action_repeat = int(cfg.get("action_repeat", 1))
+    policy.horizon = horizon
     return policy

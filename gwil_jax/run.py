@@ -110,6 +110,8 @@ def parse(argv):
                    help="divide pseudo-rewards by the std of all inserted so far (default) or of the batch, "
                         "or not at all; never centred")
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
+    p.add_argument("--observe-time", action=argparse.BooleanOptionalAction,
+                   help="SAC also observes the episode's elapsed fraction t / T (GW's features do not)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
@@ -146,7 +148,8 @@ def config_from(args) -> GWILConfig:
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
-                        ("external_reward_weight", "external_reward_weight"), ("gw_coarsen", "gw_coarsen"),
+                        ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
+                        ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:
