@@ -153,6 +153,7 @@ class GWIL(NamedTuple):
     evaluate: Callable[[GWILState, jax.Array], Dict[str, jax.Array]]
     rollout: Callable  # (actor params, key, n, deterministic, random) -> episode dict
     gw_rewards: Callable  # episode dict -> (pseudo-rewards (n, T), GWOutput)
+    transitions: Callable  # (episode dict, rewards (n, T)) -> Transition of n·T replay rows
 
 
 def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarray:
@@ -257,6 +258,18 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         r = jnp.repeat(r, k, axis=1)[:, :T]
         return r * ep["alive"], out
 
+    def transitions(ep, reward):
+        """The replay rows (n·T, ...) of episodes `ep` (leaves (n, T, ...)) paid `reward` (n, T):
+        what SAC observes (`policy_obs`), and no bootstrap past the horizon if it observes time."""
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+        steps_t = jnp.arange(T)  # (T,), broadcast over the episodes
+        obs, next_obs = policy_obs(ep["obs"], steps_t), policy_obs(ep["next_obs"], steps_t + 1)
+        discount = 1.0 - ep["done"]
+        if cfg.observe_time:  # the horizon is part of the state: nothing follows step T - 1
+            discount = jnp.where(steps_t == T - 1, 0.0, discount)
+        return Transition(flat(obs), flat(ep["action"]), flat(reward), flat(discount), flat(next_obs),
+                          flat(ep["alive"]))
+
     def iteration(state: GWILState):
         key, k_roll, k_learn = jax.random.split(state.key, 3)
         warm = state.iteration < cfg.warmup_iterations
@@ -270,14 +283,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             count, _, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
             std = jnp.maximum(jnp.sqrt(m2 / jnp.maximum(count, 1.0)), 1e-8)
         reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
-        steps_t = jnp.arange(T)  # (T,), broadcast over the episodes
-        obs, next_obs = policy_obs(ep["obs"], steps_t), policy_obs(ep["next_obs"], steps_t + 1)
-        discount = 1.0 - ep["done"]
-        if cfg.observe_time:  # the horizon is part of the state: nothing follows step T - 1
-            discount = discount.at[:, -1].set(0.0)
-        batch = Transition(flat(obs), flat(ep["action"]), flat(reward), flat(discount), flat(next_obs), flat(alive))
-        buffer = replay.insert(state.buffer, batch)
+        buffer = replay.insert(state.buffer, transitions(ep, reward))
 
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
                                                cfg.sac.batch_size, enabled=~warm, split_batch=split_batch)
@@ -304,4 +310,4 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             metrics["eval/speed"] = ((ep["speed"] * ep["alive"]).sum(1) / jnp.maximum(length, 1)).mean()
         return metrics
 
-    return GWIL(cfg, env, agent, init, iteration, evaluate, rollout, gw_rewards)
+    return GWIL(cfg, env, agent, init, iteration, evaluate, rollout, gw_rewards, transitions)

@@ -200,29 +200,32 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
 
 def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_path, tmp_path):
     """With observe_time, SAC's transitions carry t / T (next: (t + 1) / T) after the task's obs,
-    the last step does not bootstrap, GW's features stay the task's, and the saved policy asks for
-    the step."""
+    the last step does not bootstrap, and the saved policy asks for the step and sees it."""
     from gwil_jax.gwil import make_gwil
 
     T = 12
-    cfg = GWILConfig(num_envs=2, episode_length=T, subsample=2, replay_capacity=100, updates_per_iteration=2,
-                     num_eval_envs=2, observe_time=True, sac=dataclasses.replace(GWILConfig().sac, batch_size=8))
+    cfg = GWILConfig(num_envs=2, episode_length=T, replay_capacity=100, observe_time=True)
     g = make_gwil(cfg, demos.load(demo_path))
-    state, _ = jax.jit(g.iteration)(g.init(jax.random.PRNGKey(0)))
-    data = jax.tree.map(lambda x: np.asarray(x[: 2 * T]).reshape((2, T) + x.shape[1:]), state.buffer.data)
-    np.testing.assert_allclose(data.obs[..., -1], np.tile(np.arange(T) / T, (2, 1)), rtol=1e-6)
-    np.testing.assert_allclose(data.next_obs[..., -1], np.tile(np.arange(1, T + 1) / T, (2, 1)), rtol=1e-6)
-    np.testing.assert_array_equal(data.obs[:, 1:, :-1], data.next_obs[:, :-1, :-1])  # the task's obs, unchanged
-    assert np.all(data.discount[:, -1] == 0) and np.all(data.discount[:, :-1] == 1)
-    assert np.isfinite(float(jax.jit(g.evaluate)(state, jax.random.PRNGKey(1))["eval/gw2"]))
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(2, T + 1, 5)).astype(np.float32)
+    ep = {"obs": obs[:, :-1], "next_obs": obs[:, 1:], "action": rng.uniform(-1, 1, (2, T, 1)).astype(np.float32),
+          "done": np.zeros((2, T), np.float32), "alive": np.ones((2, T), np.float32)}
+    rows = jax.tree.map(lambda x: np.asarray(x).reshape((2, T) + x.shape[1:]), g.transitions(ep, -np.ones((2, T))))
+    np.testing.assert_allclose(rows.obs[..., -1], np.tile(np.arange(T) / T, (2, 1)), rtol=1e-6)
+    np.testing.assert_allclose(rows.next_obs[..., -1], np.tile(np.arange(1, T + 1) / T, (2, 1)), rtol=1e-6)
+    np.testing.assert_array_equal(rows.obs[..., :-1], ep["obs"])  # the task's obs, unchanged
+    assert np.all(rows.discount[:, -1] == 0) and np.all(rows.discount[:, :-1] == 1)
+    plain = make_gwil(dataclasses.replace(cfg, observe_time=False), demos.load(demo_path))
+    assert np.all(np.asarray(plain.transitions(ep, -np.ones((2, T))).discount) == 1)
 
+    actor = g.agent.init(jax.random.PRNGKey(0)).actor
     (tmp_path / "config.json").write_text(json.dumps(dict(dataclasses.asdict(cfg), seeds=1)))
-    policy.save(str(tmp_path), jax.tree.map(lambda x: x[None], state.agent.actor))
+    policy.save(str(tmp_path), jax.tree.map(lambda x: x[None], actor))
     act = policy.load(str(tmp_path))
     assert act.horizon == T
     with pytest.raises(ValueError, match="observes time"):
         act(np.zeros(5))
-    expected = g.agent.act(state.agent.actor, jnp.append(jnp.zeros(5), (T - 1) / T), deterministic=True)
+    expected = g.agent.act(actor, jnp.append(jnp.zeros(5), (T - 1) / T), deterministic=True)
     np.testing.assert_allclose(act(np.zeros(5), step=T - 1), np.asarray(expected), rtol=1e-5, atol=1e-6)
     assert evaluate.mjx_episode(act, cfg.agent_env, jax.random.PRNGKey(0), 3).obs.shape == (3, 5)
 
