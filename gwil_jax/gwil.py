@@ -44,6 +44,13 @@ def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
     return w / jnp.maximum(w.sum(-1, keepdims=True), 1e-30)
 
 
+def observation_with_time(obs, t, horizon: int) -> jax.Array:
+    """obs (..., d) with the elapsed fraction t / horizon appended: (..., d + 1); t an int, or
+    steps broadcast against obs's leading axes. What a `GWILConfig.observe_time` agent sees."""
+    frac = jnp.broadcast_to(jnp.asarray(t, jnp.float32) / horizon, obs.shape[:-1])
+    return jnp.concatenate([jnp.asarray(obs, jnp.float32), frac[..., None]], -1)
+
+
 @dataclasses.dataclass(frozen=True)
 class GWILConfig:
     expert_env: str = "pendulum_swingup"
@@ -210,10 +217,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     def policy_obs(obs, t):
         """What SAC sees: obs (..., d_obs) at step t (an int, or steps broadcast against obs's
         leading axes), with t / T appended if the config observes time."""
-        if not cfg.observe_time:
-            return obs
-        frac = jnp.broadcast_to(jnp.asarray(t, jnp.float32) / T, obs.shape[:-1])
-        return jnp.concatenate([obs, frac[..., None]], -1)
+        return observation_with_time(obs, t, T) if cfg.observe_time else obs
 
     def init(key):
         k_agent, key = jax.random.split(key)

@@ -20,6 +20,7 @@ import numpy as np
 
 import envs
 from gwil_jax import sac
+from gwil_jax.gwil import observation_with_time
 
 POLICY_FILE = "policy.msgpack"
 
@@ -71,7 +72,7 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
         if horizon is not None:
             if step is None:
                 raise ValueError(f"this policy observes time: pass step, the episode's step index (of {horizon})")
-            obs = np.concatenate([obs, np.full(obs.shape[:-1] + (1,), step / horizon, np.float32)], -1)
+            obs = observation_with_time(obs, step, horizon)
         return np.asarray(act(obs))
 
     policy.env_name = env_name
