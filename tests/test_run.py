@@ -150,10 +150,8 @@ def test_ramp_measure_tells_a_trajectory_from_its_time_reversal():
     x = np.stack([np.cos(6 * t) * (1 - t), np.sin(6 * t) * (1 - t)], 1)  # a spiral into its centre
     C, C_rev = gw.pairwise_distances(jnp.asarray(x)), gw.pairwise_distances(jnp.asarray(x[::-1].copy()))
     full = jnp.ones(40, bool)
-    costs = {}
-    for kind in ("uniform", "ramp", "mixed"):
-        w = trajectory_measure(full, kind)
-        costs[kind] = float(gw.solve(C, C_rev, a=w, b=w).cost)
+    cost = jax.jit(lambda w: gw.solve(C, C_rev, a=w, b=w).cost)  # one compile for the three measures
+    costs = {kind: float(cost(trajectory_measure(full, kind))) for kind in ("uniform", "ramp", "mixed")}
     assert costs["uniform"] < 1e-4 and min(costs["ramp"], costs["mixed"]) > 100 * max(costs["uniform"], 1e-6), costs
 
     cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu", "--measure", "ramp",
@@ -171,8 +169,9 @@ def test_expert_distance_scale_sees_a_shrunk_copy():
     C_e = gw.pairwise_distances(jnp.asarray(x))
     expert_max = jnp.max(gw.pairwise_distances(jnp.asarray(x), scale=1.0))
     shrunk = jnp.asarray(0.3 * x)
-    own = gw.solve(C_e, gw.pairwise_distances(shrunk)).cost
-    by_expert = gw.solve(C_e, gw.pairwise_distances(shrunk, scale=expert_max)).cost
+    cost = jax.jit(lambda C_a: gw.solve(C_e, C_a).cost)  # one compile for both scalings
+    own = cost(gw.pairwise_distances(shrunk))
+    by_expert = cost(gw.pairwise_distances(shrunk, scale=expert_max))
     assert float(own) < 1e-4 and float(by_expert) > 0.01, (float(own), float(by_expert))
 
 
@@ -188,8 +187,9 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
     ep = {"obs": jnp.asarray(rng.normal(size=(2, 12, 5)), jnp.float32),
           "action": jnp.asarray(rng.uniform(-1, 1, (2, 12, 1)), jnp.float32), "alive": jnp.asarray(alive)}
     demo = demos.load(demo_path)
-    share, out = make_gwil(cfg, demo).gw_rewards(ep)
-    distortion, out_d = make_gwil(dataclasses.replace(cfg, step_reward="distortion"), demo).gw_rewards(ep)
+    # Jitted: run op by op, the solver's loops take ~10 s more on 2 CPU cores.
+    share, out = jax.jit(make_gwil(cfg, demo).gw_rewards)(ep)
+    distortion, out_d = jax.jit(make_gwil(dataclasses.replace(cfg, step_reward="distortion"), demo).gw_rewards)(ep)
     np.testing.assert_allclose(share.sum(1), -out.cost, rtol=1e-4)
     np.testing.assert_allclose(out_d.cost, out.cost)
     np.testing.assert_allclose(distortion, share * alive.sum(1, keepdims=True), rtol=1e-5, atol=1e-8)

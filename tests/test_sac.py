@@ -56,8 +56,8 @@ def test_sac_updates_fit_a_fixed_batch():
 
 
 def _final_actor(run_dir, cfg):
-    trainer = train_expert.compiled(cfg)[0]
-    like = trainer.init(jax.random.PRNGKey(0))
+    init = train_expert.compiled(cfg)[1]  # the run's jitted init, already compiled: eager init takes ~24 s
+    like = init(jax.random.PRNGKey(0))
     return checkpoint.restore_latest(checkpoint.manager(os.path.join(run_dir, "checkpoints")), like)
 
 
