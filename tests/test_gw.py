@@ -117,13 +117,14 @@ def test_padding_is_invisible(method, coarsen):
     rng = np.random.default_rng(3)
     n, m, pad = 30, 25, 10
     xe, xa = _walk(rng, n, 4), _walk(rng, m, 6)
-    ref = gw.solve(_dist(xe), _dist(xa), method=method, coarsen=coarsen)
+    solve = jax.jit(functools.partial(gw.solve, method=method, coarsen=coarsen))  # op by op: ~10 s more
+    ref = solve(_dist(xe), _dist(xa))
 
     mask = np.arange(m + pad) < m
     xa_pad = np.concatenate([xa, rng.normal(size=(pad, 6)) * 1e3])  # garbage in the padding
     Ca_pad = _dist(xa_pad, mask)
     b = jnp.asarray(mask / m, jnp.float32)
-    out = gw.solve(_dist(xe), Ca_pad, b=b, method=method, coarsen=coarsen)  # m = 25: a part-padded block
+    out = solve(_dist(xe), Ca_pad, b=b)  # m = 25: a part-padded block
 
     # Same problem, other array shapes: float32 summation order differs, and exp(·/ε) at
     # ε = 1e-4 amplifies it to ~1e-5 on entries of size 1/30.
