@@ -8,13 +8,16 @@ each trajectory measure and feature choice, with their true returns:
   - the agent domain's own expert demo (experiments/demos/<agent_env>.npz), if there is one,
     and its actions replayed for the first 50 / 80 / 95 % of its steps, then zero actions
     (progress part of the way: does GW² fall as a policy gets closer to the expert?);
+  - where the agent task is a reflection of the expert's (the maze), the expert demo's own
+    actions reflected, replayed from the shared fixed start: Theorem 1's isometric copy, GW² = 0;
   - zero actions and uniform-random actions;
   - the deterministic policy of every seed of each `--policy` run directory.
 
     python experiments/gw_alignment.py --pair pendulum_cartpole \\
         --policy experiments/policies/pendulum_cartpole-h100-uniform
 
-A variant is aligned when the agent-domain expert has the lowest GW² of all candidates.
+A variant is aligned when an expert's path (the agent domain's own, or the reflected demo) has the
+lowest GW² of all candidates.
 `--restarts N` asks whether a ranking is the solver's doing: it also solves each problem with
 POT's exact conditional gradient from N + 2 starting plans (the independent plan a bᵀ, the
 time-aligned plan — step i of one matched to the same fraction of the other — and N random
@@ -61,19 +64,27 @@ def replay_then_rest(actions: np.ndarray, n: int):
     return act
 
 
-def candidates(agent_env: str, policy_dirs, seed: int, length: int):
+MIRROR = "expert demo, reflected"
+
+
+def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: str):
     """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps."""
-    env = envs.make(agent_env)
+    env, expert = envs.make(agent_env), envs.make(expert_env)
     key = jax.random.PRNGKey(seed)
     out = {}
     own = os.path.join("experiments", "demos", f"{agent_env}.npz")
-    scripted, cut_short = {}, {}  # name → the demo's steps the replay must retrace
+    scripted, must_retrace = {}, {}  # name → the demo's steps the replay must retrace
     if os.path.exists(own):
         d = demos.load(own)
         out["agent-domain expert demo"] = (d.obs, d.action, float(d.reward.sum()))
         for part in PARTS:
             name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.action))
-            scripted[name], cut_short[name] = replay_then_rest(d.action, n), d.obs[:n]
+            scripted[name], must_retrace[name] = replay_then_rest(d.action, n), d.obs[:n]
+    if hasattr(env, "reflection") and hasattr(expert, "reflection"):
+        d = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+        flip = np.asarray(env.reflection * expert.reflection)  # maps the expert's (x, y) to the agent's
+        scripted[MIRROR] = replay_then_rest(d.action * flip, len(d.action))
+        must_retrace[MIRROR] = d.obs * np.tile(flip, d.obs.shape[1] // 2)
     rng = np.random.default_rng(seed)
     scripted.update({"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
                      "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)})
@@ -84,7 +95,7 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int):
     for name, act in scripted.items():
         ep = mjx_episode(act, agent_env, key, length)
         out[name] = (ep.obs, ep.action, ep.total)
-    for name, demo_obs in cut_short.items():
+    for name, demo_obs in must_retrace.items():
         if not np.allclose(out[name][0][:len(demo_obs)], demo_obs, atol=1e-3):  # another start: not its path
             print(f"{agent_env} does not retrace its demo from this start: no '{name}'", file=sys.stderr)
             del out[name]
@@ -143,7 +154,7 @@ def main(argv=None):
     length = args.episode_length or agent.episode_length
     if args.agent_obs_dims and not all(0 <= d < agent.observation_size for d in args.agent_obs_dims):
         p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
-    trajs = candidates(agent_env, args.policy, args.seed, length)
+    trajs = candidates(agent_env, args.policy, args.seed, length, expert_env)
     if args.agent_obs_dims:
         # Every task compares `base.Task.features` (obs, then action), so slicing obs here is exact.
         trajs = {name: (obs[:, args.agent_obs_dims], action, ret) for name, (obs, action, ret) in trajs.items()}
@@ -179,8 +190,8 @@ def main(argv=None):
         print(f"POT's exact CG, lowest GW² over {args.restarts + 2} starting plans:")
         for name, row in table.items():
             print(f"{name:44s} {row['true_return']:7.0f} " + " ".join(f"{row[c + ' restarts']:19.4f} " for c in cols))
-    aligned = {c: best[c] == "agent-domain expert demo" for c in cols}
-    print("aligned (the agent-domain expert is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
+    aligned = {c: best[c] in ("agent-domain expert demo", MIRROR) for c in cols}
+    print("aligned (an expert's path is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
     out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
