@@ -81,10 +81,11 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
             name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.action))
             scripted[name], must_retrace[name] = replay_then_rest(d.action, n), d.obs[:n]
     if hasattr(env, "reflection") and hasattr(expert, "reflection"):
-        d = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
-        flip = np.asarray(env.reflection * expert.reflection)  # maps the expert's (x, y) to the agent's
-        scripted[MIRROR] = replay_then_rest(d.action * flip, len(d.action))
-        must_retrace[MIRROR] = d.obs * np.tile(flip, d.obs.shape[1] // 2)
+        expert_demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+        # Maps the expert's (x, y) to the agent's; the maze's actions and obs are (x, y) pairs.
+        flip = np.asarray(env.reflection * expert.reflection)
+        scripted[MIRROR] = replay_then_rest(expert_demo.action * flip, len(expert_demo.action))
+        must_retrace[MIRROR] = expert_demo.obs * np.tile(flip, expert_demo.obs.shape[1] // 2)
     rng = np.random.default_rng(seed)
     scripted.update({"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
                      "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)})
