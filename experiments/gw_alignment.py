@@ -67,8 +67,9 @@ def replay_then_rest(actions: np.ndarray, n: int):
 MIRROR = "expert demo, reflected"
 
 
-def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: str):
-    """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps."""
+def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: str, expert_demo: demos.Demo):
+    """name → (obs (T, d_obs), action (T, d_act), true return), episodes of at most `length` steps.
+    `expert_demo` is `expert_env`'s demo, the one GW compares against."""
     env, expert = envs.make(agent_env), envs.make(expert_env)
     key = jax.random.PRNGKey(seed)
     out = {}
@@ -81,7 +82,6 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
             name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.action))
             scripted[name], must_retrace[name] = replay_then_rest(d.action, n), d.obs[:n]
     if hasattr(env, "reflection") and hasattr(expert, "reflection"):
-        expert_demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
         # Maps the expert's (x, y) to the agent's; the maze's actions and obs are (x, y) pairs.
         flip = np.asarray(env.reflection * expert.reflection)
         scripted[MIRROR] = replay_then_rest(expert_demo.action * flip, len(expert_demo.action))
@@ -155,7 +155,7 @@ def main(argv=None):
     length = args.episode_length or agent.episode_length
     if args.agent_obs_dims and not all(0 <= d < agent.observation_size for d in args.agent_obs_dims):
         p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
-    trajs = candidates(agent_env, args.policy, args.seed, length, expert_env)
+    trajs = candidates(agent_env, args.policy, args.seed, length, expert_env, demo)
     if args.agent_obs_dims:
         # Every task compares `base.Task.features` (obs, then action), so slicing obs here is exact.
         trajs = {name: (obs[:, args.agent_obs_dims], action, ret) for name, (obs, action, ret) in trajs.items()}
