@@ -145,6 +145,7 @@ def main(argv=None):
     p.add_argument("--solver", choices=["cg", "entropic"], default="cg",
                    help="the main job's --solver (the paper's code defaults to entropic, epsilon 5e-3)")
     p.add_argument("--gw-epsilon", type=float, help="the main job's --gw-epsilon (default: the solver's)")
+    p.add_argument("--time-feature", type=float, default=0.0, help="the main job's --time-feature")
     p.add_argument("--agent-obs-dims", type=index_list, help="agent observation dimensions to compare, e.g. 1,2,4 "
                    "(default: all)")
     p.add_argument("--out")
@@ -166,7 +167,7 @@ def main(argv=None):
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale,
                          episode_length=length, gw_starts=args.gw_starts, solver=args.solver,
-                         gw_epsilon=args.gw_epsilon)
+                         gw_epsilon=args.gw_epsilon, time_feature=args.time_feature)
         gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
@@ -174,7 +175,7 @@ def main(argv=None):
             ep = as_episode(obs[:length], action[:length], length)
             table[name][col] = float(gw_of(ep))
             if args.restarts:
-                C_a, b = (np.asarray(v[0]) for v in agent_side(cfg, agent, ep, side.agent_scale))
+                C_a, b = (np.asarray(v[0]) for v in agent_side(cfg, agent, ep, side))
                 keep = b > 0  # the steps before the episode's end
                 table[name][f"{col} restarts"] = lowest_over_starts(
                     side.C_e, side.a, C_a[np.ix_(keep, keep)], b[keep], args.restarts, np.random.default_rng(args.seed))
@@ -199,6 +200,7 @@ def main(argv=None):
         json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
                    "solver": args.solver, "gw_epsilon": args.gw_epsilon, "agent_obs_dims": args.agent_obs_dims,
+                   "time_feature": args.time_feature,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 

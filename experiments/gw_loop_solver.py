@@ -83,9 +83,9 @@ def pot_costs(cfg: GWILConfig, demo, ep, count: int) -> np.ndarray:
     import envs
 
     agent = envs.make(cfg.agent_env)
-    C_e, a, scale = expert_side(cfg, demo, envs.make(cfg.expert_env))  # as make_gwil poses it
-    C_e, a = np.asarray(C_e, np.float64), np.asarray(a, np.float64)
-    C_as, bs = agent_side(cfg, agent, {k: v[:count] for k, v in ep.items()}, scale)
+    side = expert_side(cfg, demo, envs.make(cfg.expert_env))  # as make_gwil poses it
+    C_e, a = np.asarray(side.C_e, np.float64), np.asarray(side.a, np.float64)
+    C_as, bs = agent_side(cfg, agent, {k: v[:count] for k, v in ep.items()}, side)
     costs = []
     for C_a, b in zip(np.asarray(C_as, np.float64), np.asarray(bs, np.float64)):
         keep = b > 0

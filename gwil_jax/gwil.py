@@ -101,6 +101,14 @@ class GWILConfig:
     # falls (the expert's path is traversed in time), so without t the same state is paid
     # differently on the way out and on the way back, and SAC's critic averages the two.
     observe_time: bool = False
+    # Elapsed time as one more GW feature of both trajectories: step t's features get
+    # time_feature × spread × t / episode_length appended, spread being the demo's largest feature
+    # distance (each trajectory's own under distance_scale "own"). Plain GW compares point clouds,
+    # blind to the order of steps; with time, two visits of one state (the maze's way out and way
+    # back) are far apart, and steps replayed out of order cost. An isometric copy at the same pace
+    # still scores GW² = 0, and so does its time reversal (t → T - t keeps time's distances; the
+    # ramp measure tells that one apart). 0: off (the paper's).
+    time_feature: float = 0.0
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
     replay_capacity: int = 1_000_000
@@ -122,6 +130,8 @@ class GWILConfig:
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
+        if not self.time_feature >= 0:
+            raise ValueError(f"time_feature must be >= 0, got {self.time_feature!r}")
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
             raise ValueError(f"gw_epsilon must be positive, got {self.gw_epsilon!r}")
         if self.num_envs * self.episode_length > self.replay_capacity:
@@ -172,32 +182,52 @@ def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarra
     return feats[:: cfg.subsample]
 
 
+def feature_spread(x: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:
+    """() the largest distance between valid rows of features x (T, d) (1e-12 at least)."""
+    return jnp.maximum(jnp.max(gw.pairwise_distances(x, mask, scale=1.0)), 1e-12)
+
+
+def with_time(x: jax.Array, cfg: GWILConfig, spread: jax.Array) -> jax.Array:
+    """Features x (m, d) of every `subsample`-th step with time_feature × spread × t / T appended:
+    (m, d + 1), t the step index and T the episode length; x itself if time_feature is 0."""
+    if cfg.time_feature == 0:
+        return x
+    t = jnp.arange(x.shape[0], dtype=jnp.float32) * cfg.subsample / cfg.episode_length
+    return jnp.concatenate([x, (cfg.time_feature * spread * t)[:, None].astype(x.dtype)], -1)
+
+
 class ExpertSide(NamedTuple):
     """The demonstration's half of every GW problem of a run."""
 
     C_e: jax.Array  # (T_E / subsample,) ** 2 distances between the demo's features, max 1
     a: jax.Array  # (T_E / subsample,) the demo's trajectory measure, sums to 1
     agent_scale: Optional[jax.Array]  # () what agent distances are divided by; None: their own max
+    spread: jax.Array  # () the demo's largest feature distance (before any time feature)
 
 
 def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
     x_e = jnp.asarray(expert_features(demo, expert, cfg))
-    agent_scale = (jnp.maximum(jnp.max(gw.pairwise_distances(x_e, scale=1.0)), 1e-12)
-                   if cfg.distance_scale == "expert" else None)
+    spread = feature_spread(x_e)
+    x_e = with_time(x_e, cfg, spread)
+    agent_scale = feature_spread(x_e) if cfg.distance_scale == "expert" else None
     return ExpertSide(gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure),
-                      agent_scale)
+                      agent_scale, spread)
 
 
 def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
-               agent_scale: Optional[jax.Array]) -> Tuple[jax.Array, jax.Array]:
+               expert: ExpertSide) -> Tuple[jax.Array, jax.Array]:
     """The agent episodes' half of their GW problems: C_a (n, m, m), the distances between each
     episode's features on every `subsample`-th step (zero on steps after its end; divided by
-    `agent_scale`, or by their own max if None), and b (n, m), their trajectory measures (zero
-    after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
+    `expert.agent_scale`, or by their own max if None), and b (n, m), their trajectory measures
+    (zero after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
     feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, :: cfg.subsample]
     mask = ep["alive"][:, :: cfg.subsample] > 0
-    C_a = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=agent_scale))(feats, mask)
-    return C_a, trajectory_measure(mask, cfg.measure)
+
+    def distances(x, m):
+        spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
+        return gw.pairwise_distances(with_time(x, cfg, spread), m, scale=expert.agent_scale)
+
+    return jax.vmap(distances)(feats, mask), trajectory_measure(mask, cfg.measure)
 
 
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None) -> GWIL:
@@ -205,7 +235,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     episodes or of SAC samples, to split them over devices; None keeps them where they are."""
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
-    C_e, a, agent_scale = expert_side(cfg, demo, envs.make(cfg.expert_env))
+    expert = expert_side(cfg, demo, envs.make(cfg.expert_env))
+    C_e, a = expert.C_e, expert.a
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
@@ -252,7 +283,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         the mass, so that under the ramp late steps are not penalised more for their larger mass
         (SAC does not observe time). A subsampled step's reward is spread over the k steps it
         stands for, as a per-step rate."""
-        C_a, b = agent_side(cfg, env, ep, agent_scale)
+        C_a, b = agent_side(cfg, env, ep, expert)
         mask = b > 0  # the steps before each episode's end
         out = solve(C_a, b)
         r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²

@@ -112,6 +112,9 @@ def parse(argv):
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
     p.add_argument("--observe-time", action=argparse.BooleanOptionalAction,
                    help="SAC also observes the episode's elapsed fraction t / T (GW's features do not)")
+    p.add_argument("--time-feature", type=float,
+                   help="weight of elapsed time as one more GW feature of both trajectories, in units of the "
+                        "demo's largest feature distance per episode (default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
@@ -149,7 +152,7 @@ def config_from(args) -> GWILConfig:
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
-                        ("gw_coarsen", "gw_coarsen"),
+                        ("time_feature", "time_feature"), ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:

@@ -230,6 +230,33 @@ def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_pa
     assert evaluate.mjx_episode(act, cfg.agent_env, jax.random.PRNGKey(0), 3).obs.shape == (3, 5)
 
 
+def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zero(demo_path):
+    """Plain GW compares point clouds: the demo's states replayed in another order (second half
+    first) score GW² = 0. With elapsed time a feature of both sides they do not, while a reflected
+    copy at the demo's own pace still does, and so does its reversal (t → T - t keeps time's
+    distances; the ramp measure is what tells that one apart)."""
+    from gwil_jax.gwil import make_gwil, with_time
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)  # angle → -angle: an isometry
+    episodes = np.stack([reflected, np.roll(reflected, T // 2, axis=0), reflected[::-1]])
+    ep = {"obs": jnp.asarray(episodes), "alive": jnp.ones((3, T)), "action": jnp.zeros((3, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", episode_length=T, subsample=2,
+                     state_only=True, num_envs=3, replay_capacity=10 * T)
+    costs = {w: np.asarray(jax.jit(make_gwil(dataclasses.replace(cfg, time_feature=w), demo).gw_rewards)(ep)[1].cost)
+             for w in (0.0, 1.0)}
+    assert max(costs[0.0][:2]) < 1e-6 and costs[1.0][0] < 1e-6 and costs[1.0][1] > 0.01, costs
+    assert costs[1.0][2] < 1e-3, costs
+
+    x = jnp.ones((3, 2))
+    np.testing.assert_allclose(with_time(x, dataclasses.replace(cfg, time_feature=0.5, episode_length=12), 2.0),
+                               [[1, 1, 0], [1, 1, 1 / 6], [1, 1, 1 / 3]], rtol=1e-6)  # 0.5 × 2 × (0, 2, 4) / 12
+    assert with_time(x, cfg, 2.0) is x
+    with pytest.raises(cli.UsageError, match="time_feature must be"):
+        run.config_from(run.parse(["--pair", "maze_reflected", "--time-feature", "-1"]))
+
+
 def test_pair_settings_apply_under_flags():
     """`--pair maze_reflected` brings the maze's settings; explicit flags win; other pairs keep the paper's."""
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "cpu"]))
