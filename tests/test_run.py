@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import envs
 from gwil_jax import cli, demos, evaluate, policy, run, train_expert, video
 from gwil_jax.gwil import GWILConfig
 
@@ -235,7 +236,8 @@ def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zer
     first) score GW² = 0. With elapsed time a feature of both sides they do not, while a reflected
     copy at the demo's own pace still does, and so does its reversal (t → T - t keeps time's
     distances; the ramp measure is what tells that one apart)."""
-    from gwil_jax.gwil import make_gwil, with_time
+    from gwil_jax import gw
+    from gwil_jax.gwil import agent_side, expert_side, with_time
 
     demo = demos.load(demo_path)
     T = len(demo.obs)
@@ -243,9 +245,15 @@ def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zer
     episodes = np.stack([reflected, np.roll(reflected, T // 2, axis=0), reflected[::-1]])
     ep = {"obs": jnp.asarray(episodes), "alive": jnp.ones((3, T)), "action": jnp.zeros((3, T, 1))}
     cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", episode_length=T, subsample=2,
-                     state_only=True, num_envs=3, replay_capacity=10 * T)
-    costs = {w: np.asarray(jax.jit(make_gwil(dataclasses.replace(cfg, time_feature=w), demo).gw_rewards)(ep)[1].cost)
-             for w in (0.0, 1.0)}
+                     state_only=True)
+    task = envs.make("pendulum_swingup")
+    # One compile for both weights: the GW problems keep their shapes.
+    solve = jax.jit(jax.vmap(lambda C_e, a, C_a, b: gw.solve(C_e, C_a, a=a, b=b).cost, in_axes=(None, None, 0, 0)))
+    costs = {}
+    for w in (0.0, 1.0):
+        side = expert_side(dataclasses.replace(cfg, time_feature=w), demo, task)
+        costs[w] = np.asarray(solve(side.C_e, side.a, *agent_side(dataclasses.replace(cfg, time_feature=w), task,
+                                                                   ep, side)))
     assert max(costs[0.0][:2]) < 1e-6 and costs[1.0][0] < 1e-6 and costs[1.0][1] > 0.01, costs
     assert costs[1.0][2] < 1e-3, costs
 
