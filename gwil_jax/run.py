@@ -112,9 +112,9 @@ def parse(argv):
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
     p.add_argument("--observe-time", action=argparse.BooleanOptionalAction,
                    help="SAC also observes the episode's elapsed fraction t / T (GW's features do not)")
-    p.add_argument("--time-feature", type=float,
-                   help="weight of elapsed time as one more GW feature of both trajectories, in units of the "
-                        "demo's largest feature distance per episode (default 0: off)")
+    p.add_argument("--time-feature", type=float, metavar="W",
+                   help="elapsed time as one more GW feature of both trajectories: a whole episode spans W × "
+                        "the demo's largest feature distance (default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
