@@ -1,5 +1,18 @@
-"""Tests compile afresh: no persistent compilation cache shared with users' runs (`cli.use_compile_cache`)."""
+"""Tests compile afresh: no persistent compilation cache shared with users' runs
+(`cli.use_compile_cache`). One for this session only, removed at its end, lets tests that
+build the same program (the same task's step, say) compile it once."""
 
 import os
+import shutil
+import tempfile
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", "")
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _SESSION_CACHE = tempfile.mkdtemp(prefix="gwil_jax-test-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE
+else:
+    _SESSION_CACHE = None
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if _SESSION_CACHE is not None:
+        shutil.rmtree(_SESSION_CACHE, ignore_errors=True)

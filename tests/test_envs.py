@@ -37,22 +37,35 @@ def _flat(observation):
 
 @functools.lru_cache(maxsize=None)
 def _compiled(name, settings):
+    """The task and three jitted functions, each compiled once per task (~10 s each for the
+    cheetah and walker): its state at a physics state (qpos, qvel, ctrl), laid out as `reset`
+    lays it out so that `step` sees one pytree structure throughout; its step; its true reward."""
     env = envs.make(name, **({} if settings is None else {"settings": settings}))
-    return env, jax.jit(env.pipeline_init), jax.jit(env.step)
+
+    def state_at(qpos, qvel, ctrl):
+        data = env.pipeline_init(qpos, qvel, ctrl=ctrl)
+        info = env.initial_info()
+        _, terms = env.reward_terms(data, ctrl, info)
+        metrics = {f"reward/{k}": jnp.zeros(()) for k in terms}
+        return State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), metrics, info)
+
+    reward = jax.jit(lambda data, action, info: env.reward_terms(data, action, info)[0])
+    return env, jax.jit(state_at), jax.jit(env.step), reward
 
 
-def _state_at(env, init, dm):
+def _state_at(env, state_at, dm, ctrl=None):
     """Our env state at dm_control's current physics state."""
-    data = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32))
-    return State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), {}, env.initial_info())
+    ctrl = np.zeros(env.action_size) if ctrl is None else ctrl
+    f32 = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+    return state_at(f32(dm.physics.data.qpos), f32(dm.physics.data.qvel), f32(ctrl))
 
 
 @pytest.mark.parametrize("name,settings,steps,qpos_tol,reward_rtol", ROLLOUTS)
 def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
-    env, init, step = _compiled(name, settings)
+    env, state_at, step, reward_at = _compiled(name, settings)
     dm = suite.load(*envs.DM_CONTROL_NAMES[name], task_kwargs={"random": 1})
     ts = dm.reset()
-    state = _state_at(env, init, dm)
+    state = _state_at(env, state_at, dm)
     np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=1e-4)
 
     actions = np.random.default_rng(0).uniform(-1, 1, size=(50, env.action_size))
@@ -75,21 +88,20 @@ def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
         np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=max(1e-4, 10 * qpos_tol))
 
     # At one and the same physics state (dm_control's), observation and reward agree to 1e-4.
-    same = init(jnp.asarray(dm.physics.data.qpos, jnp.float32), jnp.asarray(dm.physics.data.qvel, jnp.float32),
-                ctrl=jnp.asarray(actions[-1], jnp.float32))
-    np.testing.assert_allclose(env.observation(same), _flat(ts.observation), atol=1e-4)
-    reward, _ = env.reward_terms(same, jnp.asarray(actions[-1], jnp.float32), state.info)
+    same = _state_at(env, state_at, dm, ctrl=actions[-1])
+    np.testing.assert_allclose(same.obs, _flat(ts.observation), atol=1e-4)
+    reward = reward_at(same.pipeline_state, jnp.asarray(actions[-1], jnp.float32), state.info)
     np.testing.assert_allclose(float(reward), dm.task.get_reward(dm.physics), atol=1e-4)
 
 
 def test_cartpole_rail_limit_matches_dm_control():
     """The cartpole's default of 4 solver / 8 line-search iterations at its one constraint:
     driven 0.16 past the rail's soft limit and back, it stays on dm_control's trajectory."""
-    env, init, step = _compiled("cartpole_swingup", None)
+    env, state_at, step, _ = _compiled("cartpole_swingup", None)
     assert env.mj_model.opt.iterations == 4
     dm = suite.load("cartpole", "swingup", task_kwargs={"random": 1})
     dm.reset()
-    state = _state_at(env, init, dm)
+    state = _state_at(env, state_at, dm)
     errors, cart = [], []
     for t in range(200):
         action = np.array([1.0 if t < 120 else -1.0])
@@ -183,14 +195,14 @@ def test_maze_dense_reward_and_bad_reward_name():
 
 
 def test_vmap_step_equals_single_steps_and_auto_reset():
-    env = envs.make("cartpole_swingup")
+    env, _, single_step, _ = _compiled("cartpole_swingup", None)  # the parity test's compiled step
     wrapped = brax_training.wrap(env, episode_length=5, action_repeat=1)  # Episode+Vmap+AutoReset
     keys = jax.random.split(jax.random.PRNGKey(0), 4)
     state = jax.jit(wrapped.reset)(keys)
     step = jax.jit(wrapped.step)
     actions = jax.random.uniform(jax.random.PRNGKey(1), (5, 4, 1), minval=-1, maxval=1)
 
-    single_step, single_reset = jax.jit(env.step), jax.jit(env.reset)
+    single_reset = jax.jit(env.reset)
     singles = [single_reset(k) for k in keys]
     first_obs = state.obs
     for t in range(5):
