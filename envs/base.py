@@ -177,10 +177,13 @@ class Task(PipelineEnv):
     # -- the Brax API ----------------------------------------------------------------------
     def reset(self, rng: jax.Array) -> State:
         qpos, qvel = self.initial_state(rng)
-        data = self.settle(self.pipeline_init(qpos, qvel))
+        return self.state_at(self.settle(self.pipeline_init(qpos, qvel)))
+
+    def state_at(self, data) -> State:
+        """An episode's first State at physics `data`: zero reward, not done, and the pytree
+        layout (metrics, info) that `step` returns, so that a jitted step compiles once."""
         info = self.initial_info()
-        zeros = jnp.zeros(self.sys.nu)
-        _, terms = self.reward_terms(data, zeros, info)
+        _, terms = self.reward_terms(data, jnp.zeros(self.sys.nu), info)
         metrics = {f"reward/{k}": jnp.zeros(()) for k in terms}
         return State(data, self.observation(data), jnp.zeros(()), jnp.zeros(()), metrics, info)
 

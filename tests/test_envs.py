@@ -8,7 +8,6 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from brax.envs import training as brax_training
-from brax.envs.base import State
 
 import envs
 from envs import maze
@@ -39,18 +38,12 @@ def _flat(observation):
 def _compiled(name, settings):
     """The task and three jitted functions, each compiled once per task (~10 s each for the
     cheetah and walker): its state at a physics state (qpos, qvel, ctrl), laid out as `reset`
-    lays it out so that `step` sees one pytree structure throughout; its step; its true reward."""
+    lays it out (`env.state_at`) so that `step` sees one pytree structure throughout; its step;
+    its true reward."""
     env = envs.make(name, **({} if settings is None else {"settings": settings}))
-
-    def state_at(qpos, qvel, ctrl):
-        data = env.pipeline_init(qpos, qvel, ctrl=ctrl)
-        info = env.initial_info()
-        _, terms = env.reward_terms(data, ctrl, info)
-        metrics = {f"reward/{k}": jnp.zeros(()) for k in terms}
-        return State(data, env.observation(data), jnp.zeros(()), jnp.zeros(()), metrics, info)
-
+    state_at = jax.jit(lambda qpos, qvel, ctrl: env.state_at(env.pipeline_init(qpos, qvel, ctrl=ctrl)))
     reward = jax.jit(lambda data, action, info: env.reward_terms(data, action, info)[0])
-    return env, jax.jit(state_at), jax.jit(env.step), reward
+    return env, state_at, jax.jit(env.step), reward
 
 
 def _state_at(env, state_at, dm, ctrl=None):
