@@ -26,13 +26,21 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         if not os.path.isfile(config_path):
             raise UsageError(f"--resume: no run to resume in {run_dir}")
         with open(config_path) as f:
-            old = {**(defaults or {}), **json.load(f)}
+            old = _with_defaults(json.load(f), defaults or {})
         new = json.loads(config_json)
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+
+
+def _with_defaults(stored: dict, defaults: dict) -> dict:
+    """`stored` with the fields it lacks, at any depth (`sac`'s too), taken from `defaults`."""
+    out = dict(defaults)
+    for k, v in stored.items():
+        out[k] = _with_defaults(v, out[k]) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
 
 
 def add_sac_flags(p: argparse.ArgumentParser) -> None:
@@ -42,6 +50,8 @@ def add_sac_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr", type=float, help="Adam learning rate of actor, critics and temperature alike")
     p.add_argument("--init-alpha", type=float, help="SAC's initial temperature (default 1.0)")
     p.add_argument("--discount", type=float, help="SAC's discount (default 0.99)")
+    p.add_argument("--target-entropy", type=float, metavar="H", dest="target_entropy_per_dim",
+                   help="SAC's target entropy per action dimension, in nats (default -1; higher explores more)")
     p.add_argument("--batch-size", type=int, help="SAC's minibatch size (default: the preset's)")
 
 
@@ -57,7 +67,7 @@ def sac_overrides(args) -> dict:
         if not args.lr > 0:  # before SACConfig, whose message would name actor_lr
             raise ValueError(f"--lr must be positive, got {args.lr}")
         out.update(actor_lr=args.lr, critic_lr=args.lr, alpha_lr=args.lr)
-    for flag in ("init_alpha", "discount", "batch_size"):
+    for flag in ("init_alpha", "discount", "batch_size", "target_entropy_per_dim"):
         if getattr(args, flag) is not None:
             out[flag] = getattr(args, flag)
     return out

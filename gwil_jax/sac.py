@@ -1,12 +1,14 @@
 """Soft actor-critic (Haarnoja et al. 2018) in Flax + optax: networks, losses, one update.
 
 Tanh-squashed Gaussian actor, twin Q critics with Polyak-averaged targets, and a learned
-temperature with target entropy −|A|. Everything is a pure function of a `SACState`.
+temperature whose target entropy is `target_entropy_per_dim` × |A| (default −|A|). Everything
+is a pure function of a `SACState`.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Dict, NamedTuple, Sequence, Tuple
 
 import chex
@@ -33,6 +35,9 @@ class SACConfig:
     tau: float = 0.005  # Polyak factor of the target critics
     batch_size: int = 512
     init_alpha: float = 1.0
+    # The temperature is tuned until the policy's entropy (nats) is this times |A|; a higher one
+    # keeps more exploration noise (−1: a std of about 0.09 per dimension before the tanh).
+    target_entropy_per_dim: float = -1.0
     reward_scale: float = 1.0
     critic_layer_norm: bool = True  # LayerNorm after each hidden layer of the critics
 
@@ -42,6 +47,8 @@ class SACConfig:
         for name in ("actor_lr", "critic_lr", "alpha_lr", "init_alpha", "reward_scale"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)!r}")
+        if not math.isfinite(self.target_entropy_per_dim):
+            raise ValueError(f"target_entropy_per_dim must be finite, got {self.target_entropy_per_dim!r}")
         if not 0 <= self.discount < 1:
             raise ValueError(f"discount must be in [0, 1), got {self.discount!r}")
         if not 0 < self.tau <= 1:
@@ -127,7 +134,7 @@ def _squashed_sample(mean, log_std, key):
 def make_sac(obs_size: int, action_size: int, cfg: SACConfig = SACConfig()) -> SAC:
     actor, critic = Actor(action_size, cfg.hidden), TwinCritic(cfg.hidden, cfg.critic_layer_norm)
     actor_tx, critic_tx, alpha_tx = optax.adam(cfg.actor_lr), optax.adam(cfg.critic_lr), optax.adam(cfg.alpha_lr)
-    target_entropy = -float(action_size)
+    target_entropy = cfg.target_entropy_per_dim * action_size
 
     def init(key):
         k_actor, k_critic = jax.random.split(key)

@@ -280,13 +280,15 @@ def test_pair_settings_apply_under_flags():
 
 def test_sac_flags_override_the_preset_and_reject_bad_values():
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "gpu", "--hidden", "1024,1024",
-                                     "--lr", "1e-4", "--init-alpha", "0.1", "--discount", "0.98"]))
+                                     "--lr", "1e-4", "--init-alpha", "0.1", "--discount", "0.98",
+                                     "--target-entropy", "-0.5"]))
     assert (cfg.sac.hidden, cfg.sac.init_alpha, cfg.sac.discount) == ((1024, 1024), 0.1, 0.98)
+    assert cfg.sac.target_entropy_per_dim == -0.5
     assert cfg.sac.actor_lr == cfg.sac.critic_lr == cfg.sac.alpha_lr == 1e-4
     assert cfg.sac.batch_size == 256  # the pair's preset, untouched
     for flags, message in ((["--hidden", "256,x"], "comma-separated"), (["--hidden", "0"], "hidden"),
                            (["--lr", "0"], "--lr must be positive"), (["--discount", "1"], "discount"),
-                           (["--batch-size", "0"], "batch_size")):
+                           (["--batch-size", "0"], "batch_size"), (["--target-entropy", "nan"], "finite")):
         with pytest.raises(cli.UsageError, match=message):
             run.config_from(run.parse(["--pair", "maze_reflected", *flags]))
     # The experts' CLI takes the same flags.
@@ -306,10 +308,14 @@ def test_shipped_maze_policy_reaches_the_goal():
 def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
     cfg = json.loads(json.dumps(dataclasses.asdict(GWILConfig()), default=str))
     older = {k: v for k, v in cfg.items() if k != "gw_coarsen"}  # written before the field existed
+    older["sac"] = {k: v for k, v in cfg["sac"].items() if k != "target_entropy_per_dim"}  # nested too
     (tmp_path / "config.json").write_text(json.dumps(older))
     cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):
         cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, gw_coarsen=2)), resume=True, defaults=cfg)
+    with pytest.raises(cli.UsageError, match="another config"):
+        new_sac = dict(cfg["sac"], target_entropy_per_dim=0.0)
+        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, sac=new_sac)), resume=True, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):  # without defaults, a missing field differs
         cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True)
 

@@ -55,6 +55,22 @@ def test_sac_updates_fit_a_fixed_batch():
     assert a.shape == (64, 1) and float(jnp.max(jnp.abs(a))) <= 1.0
 
 
+def test_temperature_moves_towards_the_target_entropy():
+    """Above the policy's entropy the temperature rises, below it it falls: a tanh-squashed action
+    in [-1, 1] has at most log 2 nats per dimension, and the initial policy (std 1) about 0."""
+    obs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))
+    batch = replay.Transition(obs, jnp.zeros((32, 1)), jnp.zeros(32), jnp.ones(32), obs, jnp.ones(32))
+    alphas = {}
+    for target in (-5.0, 2.0):
+        agent = sac.make_sac(3, 1, sac.SACConfig(hidden=(16,), target_entropy_per_dim=target))
+        state = agent.init(jax.random.PRNGKey(0))
+        update = jax.jit(agent.update)
+        for i in range(20):
+            state, metrics = update(state, batch, jax.random.PRNGKey(i))
+        alphas[target] = float(metrics["sac/alpha"])
+    assert alphas[-5.0] < 1.0 < alphas[2.0], alphas
+
+
 def _final_actor(run_dir, cfg):
     init = train_expert.compiled(cfg)[1]  # the run's jitted init, already compiled: eager init takes ~24 s
     like = init(jax.random.PRNGKey(0))
