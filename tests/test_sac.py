@@ -57,7 +57,7 @@ def test_sac_updates_fit_a_fixed_batch():
 
 def test_temperature_moves_towards_the_target_entropy():
     """Above the policy's entropy the temperature rises, below it it falls: a tanh-squashed action
-    in [-1, 1] has at most log 2 nats per dimension, and the initial policy (std 1) about 0."""
+    in [-1, 1] has at most log 2 nats per dimension, and the initial policy (std near 1) about 0.67."""
     obs = jax.random.normal(jax.random.PRNGKey(0), (32, 3))
     batch = replay.Transition(obs, jnp.zeros((32, 1)), jnp.zeros(32), jnp.ones(32), obs, jnp.ones(32))
     alphas = {}
