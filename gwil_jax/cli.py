@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -33,6 +34,12 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+
+
+def json_fields(config) -> dict:
+    """A config dataclass's fields as its config.json holds them (tuples as lists, the rest
+    JSON-native or str): what `check_run_dir` compares, and its `defaults`."""
+    return json.loads(json.dumps(dataclasses.asdict(config), default=str))
 
 
 def _with_defaults(stored: dict, defaults: dict) -> dict:

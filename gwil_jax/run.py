@@ -220,8 +220,7 @@ def run(args) -> dict:
     run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
-    defaults = json.loads(json.dumps(dataclasses.asdict(GWILConfig()), default=str))
-    cli.check_run_dir(run_dir, cfg_json, args.resume, defaults)
+    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(GWILConfig()))
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
                                                     args.seeds, args.devices)  # validates first

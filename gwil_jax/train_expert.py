@@ -115,8 +115,7 @@ def run(args) -> dict:
     cfg = config_from(args)
     run_dir = args.run_dir or os.path.join("runs", f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
-    defaults = json.loads(json.dumps(dataclasses.asdict(train.TrainConfig()), default=str))
-    cli.check_run_dir(run_dir, cfg_json, args.resume, defaults)
+    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(train.TrainConfig()))
     cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm

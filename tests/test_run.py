@@ -306,7 +306,7 @@ def test_shipped_maze_policy_reaches_the_goal():
 
 
 def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
-    cfg = json.loads(json.dumps(dataclasses.asdict(GWILConfig()), default=str))
+    cfg = cli.json_fields(GWILConfig())
     older = {k: v for k, v in cfg.items() if k != "gw_coarsen"}  # written before the field existed
     older["sac"] = {k: v for k, v in cfg["sac"].items() if k != "target_entropy_per_dim"}  # nested too
     (tmp_path / "config.json").write_text(json.dumps(older))
