@@ -1,6 +1,7 @@
 """Tests compile afresh: no persistent compilation cache shared with users' runs
 (`cli.use_compile_cache`). One for this session only, removed at its end, lets tests that
-build the same program (the same task's step, say) compile it once."""
+build the same program (the same task's step, say) compile it once; pytest-xdist's workers
+inherit it from the controller, which sets it before they start, and share it."""
 
 import os
 import shutil
