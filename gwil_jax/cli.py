@@ -87,6 +87,16 @@ def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) 
     return minutes is not None and elapsed_s + next_pass_s > 60.0 * minutes
 
 
+def report(bar, done: int, seconds: float, line: bool = True, **metrics: str) -> None:
+    """Live metrics after a tqdm bar made with `disable=None`. Where stderr is no terminal (a log
+    file, a batch job) tqdm draws nothing, so a call with `line` prints them there as one line
+    instead, e.g. `iteration 20/80 (120 s): gw2=0.0312 true=12.3`."""
+    bar.set_postfix(**metrics)
+    if line and bar.disable:
+        text = " ".join(f"{k}={v}" for k, v in metrics.items())
+        print(f"iteration {done}/{bar.total} ({seconds:.0f} s): {text}", file=sys.stderr, flush=True)
+
+
 def write_config(run_dir: str, config_json: str) -> None:
     os.makedirs(run_dir, exist_ok=True)
     with open(os.path.join(run_dir, "config.json"), "w") as f:

@@ -287,8 +287,9 @@ def run(args) -> dict:
             for k, v in row.items():
                 if isinstance(v, float):
                     writer.add_scalar(k, v, row["env_steps"])
-        bar.set_postfix(gw2=f"{row['gw2']:.4f}", true=f"{row.get('eval/true_return', float('nan')):.1f}",
-                        sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
+        cli.report(bar, done, row["seconds"], line="eval/true_return" in row, gw2=f"{row['gw2']:.4f}",
+                   true=f"{row.get('eval/true_return', float('nan')):.1f}",
+                   sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
         if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
             policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
             checkpoint.save(mgr, done, state)

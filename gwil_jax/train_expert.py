@@ -142,7 +142,7 @@ def run(args) -> dict:
             row = {"iteration": done, "env_steps": int(state.env_steps), "seconds": time.time() - t0,
                    **scores, **{k: float(v) for k, v in metrics.items()}}
             log.write(json.dumps(row) + "\n"), log.flush()
-            bar.set_postfix(ret=f"{scores['eval/return']:.1f}", steps=int(state.env_steps))
+            cli.report(bar, done, row["seconds"], ret=f"{scores['eval/return']:.1f}", steps=str(int(state.env_steps)))
         if done % args.checkpoint_every == 0:
             checkpoint.save(mgr, done, state)
         if args.minutes is not None and time.time() - t_run > 60 * args.minutes:

@@ -44,6 +44,8 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
         assert os.path.exists(run_dir / name), name
     # The video, or (a machine without OpenGL) one line saying why there is none.
     err = capsys.readouterr().err
+    # Under pytest stderr is no terminal, so tqdm draws no bar: each evaluation prints a line instead.
+    assert "iteration 1/2 (" in err and "iteration 2/2 (" in err and "gw2=" in err
     assert os.path.getsize(run_dir / "agent_vs_expert.mp4") > 1000 if "no video:" not in err else \
         len([line for line in err.splitlines() if "no video:" in line]) == 1
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]

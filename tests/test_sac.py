@@ -80,6 +80,8 @@ def _final_actor(run_dir, cfg):
 def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     whole, parts, demo = str(tmp_path / "whole"), str(tmp_path / "parts"), str(tmp_path / "demo.npz")
     summary = train_expert.main(TINY + ["--run-dir", whole, "--demo-out", demo])
+    err = capsys.readouterr().err  # no terminal under pytest: a progress line per evaluation
+    assert "iteration 2/4 (" in err and "iteration 4/4 (" in err and "ret=" in err
     # The pendulum's expert holds each action for 4 task steps: 4 iterations x 4 envs x 4.
     assert summary["iterations"] == 4 and summary["env_steps"] == 64
 
