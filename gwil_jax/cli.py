@@ -90,7 +90,7 @@ def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) 
 def report(bar, done: int, seconds: float, line: bool = True, **metrics: str) -> None:
     """Live metrics after a tqdm bar made with `disable=None`. Where stderr is no terminal (a log
     file, a batch job) tqdm draws nothing, so a call with `line` prints them there as one line
-    instead, e.g. `iteration 20/80 (120 s): gw2=0.0312 true=12.3`."""
+    instead: `iteration <done>/<total> (<seconds> s): name=value …`."""
     bar.set_postfix(**metrics)
     if line and bar.disable:
         text = " ".join(f"{k}={v}" for k, v in metrics.items())
