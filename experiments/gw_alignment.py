@@ -26,6 +26,8 @@ permutations of it) and reports the lowest GW² it finds (needs POT; minutes on 
 `--agent-obs-dims 1,2,4` compares only those observation dimensions of the agent's episodes (for
 cartpole the pole's: zz, xz, angular velocity, the pendulum's own three): does the objective align
 once the cart is out of the picture?
+`--expert-obs-dims 2,3` does the same on the demo's side (`GWILConfig.expert_obs_dims` and
+`agent_obs_dims`, the main job's flags of those names): the maze's positions, without velocities.
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -44,7 +46,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import envs  # noqa: E402
-from gwil_jax import demos, policy, run  # noqa: E402
+from gwil_jax import cli, demos, policy, run  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import MEASURES, GWILConfig, agent_side, expert_side, make_gwil  # noqa: E402
 
@@ -125,13 +127,6 @@ def lowest_over_starts(C_e, a, C_a, b, restarts: int, rng) -> float:
                                              tol_rel=1e-9, tol_abs=1e-9) for g in starts)
 
 
-def index_list(text: str):
-    try:
-        return [int(d) for d in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from None
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -146,20 +141,17 @@ def main(argv=None):
                    help="the main job's --solver (the paper's code defaults to entropic, epsilon 5e-3)")
     p.add_argument("--gw-epsilon", type=float, help="the main job's --gw-epsilon (default: the solver's)")
     p.add_argument("--time-feature", type=float, default=0.0, help="the main job's --time-feature")
-    p.add_argument("--agent-obs-dims", type=index_list, help="agent observation dimensions to compare, e.g. 1,2,4 "
-                   "(default: all)")
+    p.add_argument("--agent-obs-dims", type=cli.index_tuple, help="agent observation dimensions to compare, "
+                   "e.g. 1,2,4 (default: all)")
+    p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare, "
+                   "e.g. 2,3 (default: all)")
     p.add_argument("--out")
     args = p.parse_args(argv)
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     agent = envs.make(agent_env)
     length = args.episode_length or agent.episode_length
-    if args.agent_obs_dims and not all(0 <= d < agent.observation_size for d in args.agent_obs_dims):
-        p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
     trajs = candidates(agent_env, args.policy, args.seed, length, expert_env, demo)
-    if args.agent_obs_dims:
-        # Every task compares `base.Task.features` (obs, then action), so slicing obs here is exact.
-        trajs = {name: (obs[:, args.agent_obs_dims], action, ret) for name, (obs, action, ret) in trajs.items()}
     variants = [(m, s) for m in MEASURES for s in (False, True)]
     table = {name: {"true_return": ret} for name, (_, _, ret) in trajs.items()}
     for measure, state_only in variants:
@@ -167,8 +159,13 @@ def main(argv=None):
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale,
                          episode_length=length, gw_starts=args.gw_starts, solver=args.solver,
-                         gw_epsilon=args.gw_epsilon, time_feature=args.time_feature)
-        gw_of = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
+                         gw_epsilon=args.gw_epsilon, time_feature=args.time_feature,
+                         expert_obs_dims=args.expert_obs_dims, agent_obs_dims=args.agent_obs_dims)
+        try:
+            g = make_gwil(cfg, demo)
+        except ValueError as e:  # an obs dimension the task lacks
+            p.error(str(e))
+        gw_of = jax.jit(lambda ep, g=g: g.gw_rewards(ep)[1].cost[0])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
         for name, (obs, action, _) in trajs.items():
@@ -182,7 +179,8 @@ def main(argv=None):
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
     print(f"GW² ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
           f"episodes, every {args.subsample}th step, distances scaled by the {args.distance_scale} max, "
-          f"agent obs dims {args.agent_obs_dims or 'all'}; lowest per column *")
+          f"obs dims compared: expert {args.expert_obs_dims or 'all'}, agent {args.agent_obs_dims or 'all'}; "
+          "lowest per column *")
     print(f"{'candidate':44s} {'return':>7s} " + " ".join(f"{c:>20s}" for c in cols))
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
     for name, row in table.items():
@@ -200,6 +198,7 @@ def main(argv=None):
         json.dump({"pair": args.pair, "demo": expert_env, "subsample": args.subsample, "episode_length": length,
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
                    "solver": args.solver, "gw_epsilon": args.gw_epsilon, "agent_obs_dims": args.agent_obs_dims,
+                   "expert_obs_dims": args.expert_obs_dims,
                    "time_feature": args.time_feature,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 

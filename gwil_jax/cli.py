@@ -62,6 +62,14 @@ def add_sac_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--batch-size", type=int, help="SAC's minibatch size (default: the preset's)")
 
 
+def index_tuple(text: str) -> tuple:
+    """argparse type: "2,3" -> (2, 3)."""
+    try:
+        return tuple(int(i) for i in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated indices such as 2,3, got {text!r}") from None
+
+
 def sac_overrides(args) -> dict:
     """The `sac.SACConfig` fields that `add_sac_flags`' flags set; ValueError for a bad --hidden or --lr."""
     out = {}

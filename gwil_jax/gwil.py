@@ -2,7 +2,8 @@
 
 One jitted iteration (`make_gwil(cfg, demo).iteration`):
   1. roll out `num_envs` fresh agent episodes in parallel (`lax.scan` over a vmapped MJX step);
-  2. build each episode's features (state-action, or state only), every `subsample`-th step;
+  2. build each episode's features (state-action, or state only; all observation dimensions or
+     the chosen ones), every `subsample`-th step;
   3. solve GW against the expert for all episodes at once (`vmap(gw.solve)`), masked where an
      episode ended early;
   4. turn couplings into per-step pseudo-rewards (each subsampled step's reward is given to the
@@ -59,6 +60,11 @@ class GWILConfig:
     episode_length: int = 1000
     subsample: int = 4  # GW compares every k-th step of both trajectories
     state_only: bool = False
+    # The observation dimensions GW compares on each side (None: all), e.g. the maze's positions
+    # (2, 3) without its velocities (0, 1): with them, paths that stop short can match the demo's
+    # speeds closer than paths that reach the goal (experiments/README.md, the maze).
+    expert_obs_dims: Optional[Tuple[int, ...]] = None
+    agent_obs_dims: Optional[Tuple[int, ...]] = None
     solver: str = "cg"
     # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
     # index, so that where an episode ends up weighs most; uniform mass cannot tell a trajectory
@@ -127,6 +133,10 @@ class GWILConfig:
             raise ValueError(f"step_reward must be one of {STEP_REWARDS}, not {self.step_reward!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
+        for name in ("expert_obs_dims", "agent_obs_dims"):
+            dims = getattr(self, name)
+            if dims is not None and (not dims or len(set(dims)) != len(dims) or min(dims) < 0):
+                raise ValueError(f"{name} must be distinct observation indices >= 0, got {dims!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
@@ -173,12 +183,25 @@ class GWIL(NamedTuple):
     transitions: Callable  # (episode dict, rewards (n, T)) -> Transition of n·T replay rows
 
 
+def compared_obs(obs: jax.Array, dims: Optional[Tuple[int, ...]], task: envs.Task, what: str) -> jax.Array:
+    """obs (..., d_obs) restricted to the dimensions `dims` that GW compares (all if None);
+    ValueError naming `what` (the field and its task) for one that `task` does not have."""
+    check_obs_dims(dims, task, what)
+    return obs if dims is None else obs[..., np.asarray(dims)]
+
+
+def check_obs_dims(dims: Optional[Tuple[int, ...]], task: envs.Task, what: str) -> None:
+    if dims is not None and max(dims) >= task.observation_size:
+        raise ValueError(f"{what} {list(dims)} must lie in 0..{task.observation_size - 1}")
+
+
 def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarray:
     """(T_E / subsample, d_E) features of the demonstration, checked against the expert task."""
     if demo.obs.shape[1] != expert.observation_size or demo.action.shape[1] != expert.action_size:
         raise ValueError(f"the demo has obs/action dims {demo.obs.shape[1]}/{demo.action.shape[1]}, but "
                          f"{cfg.expert_env} has {expert.observation_size}/{expert.action_size}")
-    feats = np.asarray(expert.features(jnp.asarray(demo.obs), jnp.asarray(demo.action), cfg.state_only))
+    obs = compared_obs(jnp.asarray(demo.obs), cfg.expert_obs_dims, expert, f"expert_obs_dims of {cfg.expert_env}")
+    feats = np.asarray(expert.features(obs, jnp.asarray(demo.action), cfg.state_only))
     return feats[:: cfg.subsample]
 
 
@@ -220,7 +243,8 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     episode's features on every `subsample`-th step (zero on steps after its end; divided by
     `expert.agent_scale`, or by their own max if None), and b (n, m), their trajectory measures
     (zero after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
-    feats = env.features(ep["obs"], ep["action"], cfg.state_only)[:, :: cfg.subsample]
+    obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
+    feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
     mask = ep["alive"][:, :: cfg.subsample] > 0
 
     def distances(x, m):
@@ -235,6 +259,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     episodes or of SAC samples, to split them over devices; None keeps them where they are."""
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
+    check_obs_dims(cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")  # now, not when traced
     expert = expert_side(cfg, demo, envs.make(cfg.expert_env))
     C_e, a = expert.C_e, expert.a
     T, k = cfg.episode_length, cfg.subsample

@@ -101,6 +101,10 @@ def parse(argv):
                                                          "(∝ step index: later steps weigh more) or mixed (their mean)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
+    p.add_argument("--expert-obs-dims", type=cli.index_tuple, metavar="I,J,…",
+                   help="the expert observation dimensions GW compares (default: all)")
+    p.add_argument("--agent-obs-dims", type=cli.index_tuple, metavar="I,J,…",
+                   help="the agent observation dimensions GW compares (default: all); the maze's positions: 2,3")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=["distortion", "share"],
@@ -147,7 +151,8 @@ def config_from(args) -> GWILConfig:
     preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
     kw = {**preset_config(args.pair, preset), "expert_env": expert_env, "agent_env": agent_env}
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
-                        ("state_only", "state_only"),
+                        ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
+                        ("agent_obs_dims", "agent_obs_dims"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),

@@ -96,6 +96,8 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
         (["--demo", str(tmp_path / "missing.npz")], "not found"),
         (["--gw-coarsen", "0"], "gw_coarsen must be at least 1"),
         (["--gw-starts", "0"], "gw_starts must be at least 1"),
+        (["--agent-obs-dims", "1,1"], "agent_obs_dims must be distinct"),
+        (["--agent-obs-dims", "0,5"], "agent_obs_dims of cartpole_swingup [0, 5] must lie in 0..4"),
     ]
     wrong_dims = str(tmp_path / "cheetah.npz")
     demos.save(wrong_dims, demos.Demo(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
@@ -265,6 +267,32 @@ def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zer
     assert with_time(x, cfg, 2.0) is x
     with pytest.raises(cli.UsageError, match="time_feature must be"):
         run.config_from(run.parse(["--pair", "maze_reflected", "--time-feature", "-1"]))
+
+
+def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
+    """The demo's path with its angular velocity replaced scores GW² > 0 on every dimension and 0 on
+    the two that `expert_obs_dims` / `agent_obs_dims` keep, the pole's (cos, sin)."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import agent_side, expert_side
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    obs = demo.obs.copy()
+    obs[:, 2] = np.random.default_rng(0).normal(size=T)
+    ep = {"obs": jnp.asarray(obs[None]), "alive": jnp.ones((1, T)), "action": jnp.zeros((1, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", episode_length=T, subsample=2,
+                     state_only=True)
+    task = envs.make("pendulum_swingup")
+    solve = jax.jit(lambda C_e, a, C_a, b: gw.solve(C_e, C_a[0], a=a, b=b[0]).cost)
+    costs = {}
+    for dims in (None, (0, 1)):
+        c = dataclasses.replace(cfg, expert_obs_dims=dims, agent_obs_dims=dims)
+        side = expert_side(c, demo, task)
+        costs[dims] = float(solve(side.C_e, side.a, *agent_side(c, task, ep, side)))
+    assert costs[None] > 0.01 and costs[(0, 1)] < 1e-6, costs
+    cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--expert-obs-dims", "2,3",
+                                     "--agent-obs-dims", "2,3"]))
+    assert (cfg.expert_obs_dims, cfg.agent_obs_dims) == ((2, 3), (2, 3))
 
 
 def test_pair_settings_apply_under_flags():
