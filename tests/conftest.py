@@ -7,6 +7,11 @@ import os
 import shutil
 import tempfile
 
+# Compiling, not running, is most of the suite's time on a CPU: LLVM's optimisations off
+# (jax's own flag) took the suite from 567 s to 414 s on 2 cores. Set here, before jax is
+# imported, so that xdist's workers and the tests' subprocesses inherit it.
+os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE = tempfile.mkdtemp(prefix="gwil_jax-test-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _SESSION_CACHE

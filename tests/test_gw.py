@@ -126,14 +126,24 @@ def test_padding_is_invisible(method, coarsen):
     b = jnp.asarray(mask / m, jnp.float32)
     out = solve(_dist(xe), Ca_pad, b=b)  # m = 25: a part-padded block
 
-    # Same problem, other array shapes: float32 summation order differs, and exp(·/ε) at
-    # ε = 1e-4 amplifies it to ~1e-5 on entries of size 1/30.
-    np.testing.assert_allclose(out.coupling[:, :m], ref.coupling, atol=5e-5)
+    # Nothing of the padding leaks: no mass on it, and the cost and rewards are those of the
+    # coupling's valid block on the unpadded problem.
     np.testing.assert_array_equal(np.asarray(out.coupling[:, m:]), 0.0)
-    np.testing.assert_allclose(out.cost, ref.cost, rtol=1e-3, atol=1e-8)
     r = gw.pseudo_rewards(_dist(xe), Ca_pad, out.coupling, b=b)
-    np.testing.assert_allclose(r[:m], gw.pseudo_rewards(_dist(xe), _dist(xa), ref.coupling), rtol=1e-3, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(r[m:]), 0.0)
+    r_unpadded = gw.pseudo_rewards(_dist(xe), _dist(xa), out.coupling[:, :m])
+    np.testing.assert_allclose(r[:m], r_unpadded, rtol=1e-3, atol=1e-6)
+    np.testing.assert_allclose(-r_unpadded.sum(), out.cost, rtol=1e-4)
+    # Same problem, other array shapes: float32 summation order differs, and exp(·/ε) at
+    # ε = 1e-4 amplifies it to ~1e-5 on entries of size 1/30. The coarsened solve refines a
+    # coarse plan by local search, and that difference can tip it into another local minimum
+    # (1-3 % apart on seeds 3-5 of this problem, under jax's default and its
+    # disable_most_optimizations flags): there only the cost is compared.
+    if coarsen == 1:
+        np.testing.assert_allclose(out.coupling[:, :m], ref.coupling, atol=5e-5)
+        np.testing.assert_allclose(out.cost, ref.cost, rtol=1e-3, atol=1e-8)
+    else:
+        np.testing.assert_allclose(out.cost, ref.cost, rtol=0.05)
 
 
 def test_pseudo_rewards_sum_to_minus_gw(pairs):
