@@ -2,6 +2,10 @@
 
     python -m gwil_jax.evaluate runs/pendulum_cartpole-… [--sim dm_control] [--episodes 5] [--seed 0]
     python -m gwil_jax.evaluate runs/expert-cheetah_run-… --sim dm_control     # an expert's run
+    python -m gwil_jax.evaluate runs/sparse-… --env cartpole_swingup   # another task of the same spaces
+
+`--env` scores the policy on another registered task whose observations and actions it can
+take, e.g. a cartpole trained on `cartpole_swingup_sparse` on the dense `cartpole_swingup`.
 
 Each action is held for the policy's `action_repeat` task steps, as in its training.
 """
@@ -92,6 +96,17 @@ def dm_control_returns(act, name, episodes, seed):
     return out
 
 
+def task_for(act, name: Optional[str]) -> str:
+    """The task to run `act` in: its own (name None), or `name` if its spaces are act's."""
+    if name is None or name == act.env_name:
+        return act.env_name
+    env = envs.make(name)  # unknown names: ValueError listing the known ones
+    if (env.observation_size, env.action_size) != (act.observation_size, act.action_size):
+        raise ValueError(f"{name} has observation size {env.observation_size} and action size {env.action_size}; "
+                         f"the policy's ({act.env_name}) are {act.observation_size} and {act.action_size}")
+    return name
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m gwil_jax.evaluate", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -99,15 +114,17 @@ def main(argv=None):
     p.add_argument("--sim", choices=["mjx", "dm_control"], default="mjx")
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0, help="which of the run's seeds")
+    p.add_argument("--env", help="run it in this registered task instead of its own (same spaces)")
     args = p.parse_args(argv)
     try:
         act = policy_lib.load(args.run_dir, args.seed)
         runner = mjx_returns if args.sim == "mjx" else dm_control_returns
-        returns = runner(act, act.env_name, args.episodes, args.seed)
+        name = task_for(act, args.env)
+        returns = runner(act, name, args.episodes, args.seed)
     except (FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
-    print(json.dumps({"env": act.env_name, "sim": args.sim, "returns": returns, "mean": float(np.mean(returns))}))
+    print(json.dumps({"env": name, "sim": args.sim, "returns": returns, "mean": float(np.mean(returns))}))
 
 
 if __name__ == "__main__":

@@ -37,7 +37,8 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`,
     or of the expert of a `gwil_jax.train_expert` run (one seed).
 
-    The function carries `env_name` (the task it acts in), `action_repeat` (task steps each
+    The function carries `env_name` (the task it acts in), `observation_size` and
+    `action_size` (that task's, before any time input), `action_repeat` (task steps each
     action is held for, as in training; 1 for GWIL agents) and `horizon`: for a run with
     `--observe-time`, its episode length T, and the function then needs `step`, the index of
     the episode's step (it sees obs and step / T); None otherwise (`step` is ignored)."""
@@ -76,6 +77,7 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
         return np.asarray(act(obs))
 
     policy.env_name = env_name
+    policy.observation_size, policy.action_size = env.observation_size, env.action_size
     policy.action_repeat = int(cfg.get("action_repeat", 1))
     policy.horizon = horizon
     return policy

@@ -74,6 +74,14 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
         evaluate.main([str(run_dir), "--sim", sim, "--episodes", "1", "--seed", "1"])
         out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
         assert out["env"] == "cartpole_swingup" and 0.0 <= out["mean"] <= 1000.0
+    # In another task of the same spaces (dm_control's: nothing more to compile), or refused in one line.
+    evaluate.main([str(run_dir), "--sim", "dm_control", "--episodes", "1", "--env", "cartpole_swingup_sparse"])
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["env"] == "cartpole_swingup_sparse" and 0.0 <= out["mean"] <= 1000.0
+    with pytest.raises(SystemExit):
+        evaluate.main([str(run_dir), "--env", "pendulum_swingup"])
+    assert capsys.readouterr().err.strip() == ("error: pendulum_swingup has observation size 3 and action size 1; "
+                                               "the policy's (cartpole_swingup) are 5 and 1")
     with pytest.raises(ValueError, match="out of range"):
         policy.load(str(run_dir), seed=2)
 
