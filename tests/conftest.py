@@ -7,9 +7,10 @@ import os
 import shutil
 import tempfile
 
-# Compiling, not running, is most of the suite's time on a CPU: LLVM's optimisations off
-# (jax's own flag) took the suite from 567 s to 414 s on 2 cores. Set here, before jax is
-# imported, so that xdist's workers and the tests' subprocesses inherit it.
+# Compiling, not running, is most of the suite's time on a CPU: with LLVM's optimisations off
+# (jax's own flag) the suite took 514 s instead of 697 s, run back to back on one clean clone on
+# 2 cores. Set here, before jax is imported, so that xdist's workers and the tests'
+# subprocesses inherit it.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
