@@ -100,7 +100,7 @@ def task_for(act, name: Optional[str]) -> str:
     """The task to run `act` in: its own (name None), or `name` if its spaces are act's."""
     if name is None or name == act.env_name:
         return act.env_name
-    env = envs.make(name)  # unknown names: ValueError listing the known ones
+    env = jitted_task(name)[0]  # the runner's own (cached); unknown names: ValueError listing the known ones
     if (env.observation_size, env.action_size) != (act.observation_size, act.action_size):
         raise ValueError(f"{name} has observation size {env.observation_size} and action size {env.action_size}; "
                          f"the policy's ({act.env_name}) are {act.observation_size} and {act.action_size}")
