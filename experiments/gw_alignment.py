@@ -28,6 +28,11 @@ cartpole the pole's: zz, xz, angular velocity, the pendulum's own three): does t
 once the cart is out of the picture?
 `--expert-obs-dims 2,3` does the same on the demo's side (`GWILConfig.expert_obs_dims` and
 `agent_obs_dims`, the main job's flags of those names): the maze's positions, without velocities.
+`--coupled-dims 0,1` asks which of the demo's steps each candidate is matched with: for each
+variant it also reports the correlation, over the demo's compared steps, between the demo's
+observation dimension 0 and the coupling's average of the agent's dimension 1 (for the pendulum and
+the cartpole, the pole's height zz: +1 where the coupling matches upright with upright, −1 where it
+matches the demo's upright rest with a hanging pole, a mirror image of the demo).
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -105,6 +110,15 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
     return out
 
 
+def coupled_correlation(coupling, demo_values, agent_values) -> float:
+    """Pearson correlation over the demo's steps between `demo_values` (n,) and the average of
+    `agent_values` (m,) under each demo step's row of `coupling` (n, m)."""
+    row_mass = coupling.sum(1)
+    coupled = coupling @ agent_values / np.maximum(row_mass, 1e-12)
+    keep = row_mass > 0
+    return float(np.corrcoef(demo_values[keep], coupled[keep])[0, 1])
+
+
 def as_episode(obs, action, length: int):
     """One trajectory as the batch of one episode that `GWIL.gw_rewards` takes, padded to `length`."""
     alive = np.arange(length) < len(obs)
@@ -145,11 +159,19 @@ def main(argv=None):
                    "e.g. 1,2,4 (default: all)")
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare, "
                    "e.g. 2,3 (default: all)")
+    p.add_argument("--coupled-dims", type=cli.index_tuple, help="E,A: also report the correlation between the "
+                   "demo's observation dimension E and the agent's dimension A as the coupling matches them")
     p.add_argument("--out")
     args = p.parse_args(argv)
+    if args.coupled_dims is not None and len(args.coupled_dims) != 2:
+        p.error(f"--coupled-dims takes two dimensions, E,A; got {len(args.coupled_dims)}")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
     agent = envs.make(agent_env)
+    if args.coupled_dims and not (0 <= args.coupled_dims[0] < demo.obs.shape[1]
+                                  and 0 <= args.coupled_dims[1] < agent.observation_size):
+        p.error(f"--coupled-dims {args.coupled_dims[0]},{args.coupled_dims[1]}: the demo has {demo.obs.shape[1]} "
+                f"observation dimensions and {agent_env} {agent.observation_size}")
     length = args.episode_length or agent.episode_length
     trajs = candidates(agent_env, args.policy, args.seed, length, expert_env, demo)
     variants = [(m, s) for m in MEASURES for s in (False, True)]
@@ -165,12 +187,19 @@ def main(argv=None):
             g = make_gwil(cfg, demo)
         except ValueError as e:  # an obs dimension the task lacks
             p.error(str(e))
-        gw_of = jax.jit(lambda ep, g=g: g.gw_rewards(ep)[1].cost[0])
+        gw_of = jax.jit(lambda ep, g=g: g.gw_rewards(ep)[1])
         col = f"{measure}/{'state' if state_only else 'state-action'}"
         side = expert_side(cfg, demo, envs.make(expert_env)) if args.restarts else None
         for name, (obs, action, _) in trajs.items():
             ep = as_episode(obs[:length], action[:length], length)
-            table[name][col] = float(gw_of(ep))
+            solved = gw_of(ep)
+            table[name][col] = float(solved.cost[0])
+            if args.coupled_dims:
+                dim_e, dim_a = args.coupled_dims
+                coupling = np.asarray(solved.coupling[0])
+                agent_values = np.asarray(ep["obs"][0, ::args.subsample, dim_a])
+                demo_values = np.asarray(demo.obs)[::args.subsample, dim_e]
+                table[name][f"{col} coupled corr"] = coupled_correlation(coupling, demo_values, agent_values)
             if args.restarts:
                 C_a, b = (np.asarray(v[0]) for v in agent_side(cfg, agent, ep, side))
                 keep = b > 0  # the steps before the episode's end
@@ -190,6 +219,12 @@ def main(argv=None):
         print(f"POT's exact CG, lowest GW² over {args.restarts + 2} starting plans:")
         for name, row in table.items():
             print(f"{name:44s} {row['true_return']:7.0f} " + " ".join(f"{row[c + ' restarts']:19.4f} " for c in cols))
+    if args.coupled_dims:
+        print(f"correlation of the demo's obs dimension {args.coupled_dims[0]} with the coupled average of the "
+              f"agent's dimension {args.coupled_dims[1]}:")
+        for name, row in table.items():
+            cells = " ".join(f"{row[c + ' coupled corr']:+19.2f} " for c in cols)
+            print(f"{name:44s} {row['true_return']:7.0f} {cells}")
     aligned = {c: best[c] in ("agent-domain expert demo", MIRROR) for c in cols}
     print("aligned (an expert's path is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
     out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
@@ -199,7 +234,7 @@ def main(argv=None):
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
                    "solver": args.solver, "gw_epsilon": args.gw_epsilon, "agent_obs_dims": args.agent_obs_dims,
                    "expert_obs_dims": args.expert_obs_dims,
-                   "time_feature": args.time_feature,
+                   "time_feature": args.time_feature, "coupled_dims": args.coupled_dims,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 
