@@ -114,9 +114,9 @@ def coupled_correlation(coupling, demo_values, agent_values) -> float:
     """Pearson correlation over the demo's steps between `demo_values` (n,) and the average of
     `agent_values` (m,) under each demo step's row of `coupling` (n, m)."""
     row_mass = coupling.sum(1)
-    coupled = coupling @ agent_values / np.maximum(row_mass, 1e-12)
     keep = row_mass > 0
-    return float(np.corrcoef(demo_values[keep], coupled[keep])[0, 1])
+    coupled = coupling[keep] @ agent_values / row_mass[keep]
+    return float(np.corrcoef(demo_values[keep], coupled)[0, 1])
 
 
 def as_episode(obs, action, length: int):
@@ -172,6 +172,8 @@ def main(argv=None):
                                   and 0 <= args.coupled_dims[1] < agent.observation_size):
         p.error(f"--coupled-dims {args.coupled_dims[0]},{args.coupled_dims[1]}: the demo has {demo.obs.shape[1]} "
                 f"observation dimensions and {agent_env} {agent.observation_size}")
+    if args.coupled_dims:  # the demo's steps that GW compares, as `expert_features` takes them
+        demo_values = np.asarray(demo.obs)[::args.subsample, args.coupled_dims[0]]
     length = args.episode_length or agent.episode_length
     trajs = candidates(agent_env, args.policy, args.seed, length, expert_env, demo)
     variants = [(m, s) for m in MEASURES for s in (False, True)]
@@ -195,10 +197,8 @@ def main(argv=None):
             solved = gw_of(ep)
             table[name][col] = float(solved.cost[0])
             if args.coupled_dims:
-                dim_e, dim_a = args.coupled_dims
                 coupling = np.asarray(solved.coupling[0])
-                agent_values = np.asarray(ep["obs"][0, ::args.subsample, dim_a])
-                demo_values = np.asarray(demo.obs)[::args.subsample, dim_e]
+                agent_values = np.asarray(ep["obs"][0, ::args.subsample, args.coupled_dims[1]])
                 table[name][f"{col} coupled corr"] = coupled_correlation(coupling, demo_values, agent_values)
             if args.restarts:
                 C_a, b = (np.asarray(v[0]) for v in agent_side(cfg, agent, ep, side))
