@@ -90,7 +90,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     stored = json.load(open(run_dir / "config.json"))
     assert stored.pop("gw_coarsen") == 1
     (run_dir / "config.json").write_text(json.dumps(stored))
-    summary = run.main(tiny(demo_path, run_dir, "--iterations", "3", "--resume"))
+    summary = run.main(tiny(demo_path, run_dir, "--iterations", "3", "--resume", "--no-video"))
     assert summary["iterations"] == 3 and json.load(open(run_dir / "config.json"))["num_iterations"] == 3
     assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == [1, 2, 3]
     with pytest.raises(SystemExit):
