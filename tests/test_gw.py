@@ -86,7 +86,10 @@ def test_coarsened_cg_matches_pot_on_smooth_trajectories():
     assert np.median(ratio) <= 1.002 and ratio.max() <= 1.02, ratio
     # The polishing step (towards the sorted plan's vertex, line-searched) never raises GW².
     assert np.all(np.asarray(out.cost) <= np.asarray(raw.cost) * (1 + 1e-6)), (out.cost, raw.cost)
-    assert np.median(np.asarray(out.cost) / np.asarray(raw.cost)) < 0.999, (out.cost, raw.cost)
+    # It closes most of the coarse solve's excess over POT's local minimum (a median 0.00177 ->
+    # 0.00055 on an AMD EPYC; how much one pair gains moves with the CPU's float rounding).
+    excess = lambda cost: np.median(np.asarray(cost) / np.array(pot) - 1)  # noqa: E731
+    assert excess(out.cost) < 0.5 * excess(raw.cost), (out.cost, raw.cost, pot)
     plan = np.asarray(out.coupling)
     np.testing.assert_allclose(plan.sum(2), 1.0 / n, atol=1e-6)
     np.testing.assert_allclose(plan.sum(1), 1.0 / n, atol=1e-6)
