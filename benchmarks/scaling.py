@@ -156,7 +156,7 @@ def main(argv=None):
     args = p.parse_args(argv)
 
     expert_env, agent_env = run.PAIRS[args.pair]
-    demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+    demo = demos.load(demos.shipped(expert_env))
     # The main job's configuration of this pair and preset, so that e.g. `--pair maze_reflected`
     # times the maze's states-only, ramp-measure iteration.
     base = dict(run.preset_config(args.pair, args.preset), expert_env=expert_env, agent_env=agent_env)

@@ -40,8 +40,8 @@ def main(argv=None):
     p.add_argument("--stretch", default="0.5,1,1.5,2,3", help="factors k for the cart's position and velocity")
     p.add_argument("--out", default=os.path.join("experiments", "results", "cart_slide_probe.json"))
     args = p.parse_args(argv)
-    demo = demos.load(os.path.join("experiments", "demos", "pendulum_swingup.npz"))
-    expert = demos.load(os.path.join("experiments", "demos", "cartpole_swingup.npz"))
+    demo = demos.load(demos.shipped("pendulum_swingup"))
+    expert = demos.load(demos.shipped("cartpole_swingup"))
     length = 1000
     gw2 = {}
     for scale in ("own", "expert"):

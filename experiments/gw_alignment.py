@@ -80,7 +80,7 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
     env, expert = envs.make(agent_env), envs.make(expert_env)
     key = jax.random.PRNGKey(seed)
     out = {}
-    own = os.path.join("experiments", "demos", f"{agent_env}.npz")
+    own = demos.shipped(agent_env)
     scripted, must_retrace = {}, {}  # name → the demo's steps the replay must retrace
     if os.path.exists(own):
         d = demos.load(own)
@@ -166,7 +166,7 @@ def main(argv=None):
     if args.coupled_dims is not None and len(args.coupled_dims) != 2:
         p.error(f"--coupled-dims takes two dimensions, E,A; got {len(args.coupled_dims)}")
     expert_env, agent_env = run.PAIRS[args.pair]
-    demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+    demo = demos.load(demos.shipped(expert_env))
     agent = envs.make(agent_env)
     if args.coupled_dims and not (0 <= args.coupled_dims[0] < demo.obs.shape[1]
                                   and 0 <= args.coupled_dims[1] < agent.observation_size):

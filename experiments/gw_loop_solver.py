@@ -111,7 +111,7 @@ def main(argv=None):
     if unknown:
         p.error(f"unknown variants {unknown}; expected some of {', '.join(VARIANTS)}")
     expert_env, agent_env = run.PAIRS[args.pair]
-    demo = demos.load(os.path.join("experiments", "demos", f"{expert_env}.npz"))
+    demo = demos.load(demos.shipped(expert_env))
     base = run.config_from(run.parse(["--pair", args.pair, "--preset", args.preset]))
     ep, names = episodes(base, demo, args.policy, args.batch, args.seed)
     pot = pot_costs(base, demo, ep, min(args.pot_pairs, args.batch))

@@ -50,7 +50,7 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join("experiments", "results", "maze_paths.json"))
     args = p.parse_args(argv)
     task = envs.make(TASK)
-    d = demos.load(os.path.join("experiments", "demos", f"{TASK}.npz"))
+    d = demos.load(demos.shipped(TASK))
     # obs = (velocity, position, goal); a demo shorter than the task's episodes ended at the goal.
     rows = {"reflected maze expert demo": path_summary(task, d.obs[:, 2:4], reached=len(d.obs) < task.episode_length)}
     for run_dir in args.policy:

@@ -50,7 +50,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="the episode's start")
     p.add_argument("--out", default=os.path.join("experiments", "results", "walker_gait.json"))
     args = p.parse_args(argv)
-    d = demos.load(os.path.join("experiments", "demos", "walker_walk.npz"))
+    d = demos.load(demos.shipped("walker_walk"))
     rows = {"walker expert demo": gait(d.obs, float(d.reward.sum()))}
     for run_dir in args.policy:
         cfg = json.load(open(os.path.join(run_dir, "config.json")))

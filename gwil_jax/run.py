@@ -83,7 +83,7 @@ def parse(argv):
     p.add_argument("--expert-env", help="expert task (instead of --pair)")
     p.add_argument("--agent-env", help="agent task (instead of --pair)")
     p.add_argument("--demo", help="expert demo: our .npz or the paper code's pickle; "
-                                  "default experiments/demos/<expert-env>.npz")
+                                  "default: the shipped experiments/demos/<expert-env>.npz")
     p.add_argument("--preset", choices=sorted(PRESETS), help="default: gpu if a GPU is present, else cpu")
     p.add_argument("--iterations", type=int)
     p.add_argument("--num-envs", type=int, help="agent episodes per iteration")
@@ -220,10 +220,16 @@ def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None
 
 def run(args) -> dict:
     cfg = config_from(args)
-    demo_path = args.demo or os.path.join("experiments", "demos", f"{cfg.expert_env}.npz")
+    demo_path = args.demo or demos.shipped(cfg.expert_env)
+    if args.demo is None and not os.path.isfile(demo_path):
+        raise cli.UsageError(f"no demo of {cfg.expert_env} ships with gwil_jax ({demo_path}); pass --demo PATH, "
+                             f"or record one with python -m gwil_jax.train_expert --env {cfg.expert_env}")
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
     run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
-    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_path)
+    # A shipped demo is recorded by its place in the repository, so that a run directory can be
+    # resumed from another checkout or machine.
+    demo_name = args.demo or os.path.join(demos.SHIPPED, f"{cfg.expert_env}.npz")
+    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_name)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(GWILConfig()))
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.

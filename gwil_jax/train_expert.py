@@ -89,7 +89,7 @@ def parse(argv):
     p.add_argument("--checkpoint-every", type=int, default=500, help="iterations between checkpoints")
     p.add_argument("--run-dir", help="default: runs/expert-<env>-<timestamp>")
     p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
-    p.add_argument("--demo-out", help="default: experiments/demos/<env>.npz")
+    p.add_argument("--demo-out", help="default: the repository's experiments/demos/<env>.npz")
     p.add_argument("--no-demo", action="store_true", help="do not record a demonstration")
     return p.parse_args(argv)
 
@@ -163,7 +163,7 @@ def run(args) -> dict:
                 "training_env_steps": int(state.env_steps), "training_iterations": int(state.iteration),
                 "wall_clock_s": wall, "device": jax.devices()[0].device_kind, "versions": _versions(),
                 "config": json.loads(cfg_json)}
-        out = args.demo_out or os.path.join("experiments", "demos", f"{args.env}.npz")
+        out = args.demo_out or demos.shipped(args.env)
         demos.save(out, demos.Demo(ep["obs"][:n], ep["action"][:n], ep["reward"][:n], meta))
         summary.update(demo=out, demo_return=meta["return"], demo_steps=n)
     print(json.dumps(summary))

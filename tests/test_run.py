@@ -14,7 +14,7 @@ import envs
 from gwil_jax import cli, demos, evaluate, policy, run, train_expert, video
 from gwil_jax.gwil import GWILConfig
 
-PENDULUM_DEMO = os.path.join(os.path.dirname(__file__), "..", "experiments", "demos", "pendulum_swingup.npz")
+PENDULUM_DEMO = demos.shipped("pendulum_swingup")
 
 
 @pytest.fixture(scope="module")
@@ -98,7 +98,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     assert "another config" in capsys.readouterr().err
 
 
-def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
+def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, monkeypatch):
     cases = [
         (["--pair", "pendulum_hopper"], "unknown pair"),
         (["--demo", str(tmp_path / "missing.npz")], "not found"),
@@ -126,6 +126,18 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys):
     with pytest.raises(SystemExit):
         run.main(tiny(demo_path, existing))
     assert "exists" in capsys.readouterr().err and os.listdir(existing) == []
+    # Elsewhere than the repository's root the shipped demos are still found (the expert_obs_dims
+    # error comes after the demo loads), and a task that ships none is named with what to do.
+    monkeypatch.chdir(existing)
+    for flags, message in [(["--pair", "pendulum_cartpole", "--expert-obs-dims", "0,5"],
+                            "expert_obs_dims of pendulum_swingup [0, 5] must lie in 0..2"),
+                           (["--expert-env", "walker_run", "--agent-env", "cartpole_swingup"],
+                            "no demo of walker_run ships with gwil_jax")]:
+        with pytest.raises(SystemExit) as e:
+            run.main(flags + ["--preset", "cpu", "--run-dir", str(tmp_path / "fresh")])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and message in err and len(err.splitlines()) == 1, err
+    assert not os.path.exists(tmp_path / "fresh") and os.listdir(existing) == []
 
 
 def test_running_reward_moments_match_numpy():
