@@ -222,6 +222,9 @@ def run(args) -> dict:
     cfg = config_from(args)
     demo_path = args.demo or demos.shipped(cfg.expert_env)
     if args.demo is None and not os.path.isfile(demo_path):
+        if not os.path.isdir(os.path.dirname(demo_path)):  # `pip install .` copies the package alone
+            raise cli.UsageError(f"the shipped demos are not beside this gwil_jax ({os.path.dirname(demo_path)}): "
+                                 "install it from a checkout with pip install -e, or pass --demo PATH")
         raise cli.UsageError(f"no demo of {cfg.expert_env} ships with gwil_jax ({demo_path}); pass --demo PATH, "
                              f"or record one with python -m gwil_jax.train_expert --env {cfg.expert_env}")
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
