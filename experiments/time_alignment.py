@@ -1,0 +1,120 @@
+"""Would a time-alignment term rank the agent domain's expert first? Fused GW, ranked by POT.
+
+GW cannot tell a trajectory from its isometric images. For pendulum → cartpole two of them are
+reachable from the hanging start: flipping the pole's height (cos θ → −cos θ) together with
+reversing time (t → T − t) maps the demo's swing-up, then upright rest, onto a hanging rest, then a
+swing-up at the end, and both maps keep every distance, the time feature's too
+(`--time-feature`). Both episodes, though, start at t = 0 in their task's initial state. A linear
+term that charges the coupling for matching steps at different times, M_ij = (t_i / T_E − t_j /
+T_A)², breaks both symmetries: fused GW (Vayer et al. 2019), minimising
+(1 − α) <M, θ> + α GW²(θ) (α = 1: plain GW). This solves it with POT's
+`fused_gromov_wasserstein` for each candidate of `gw_alignment.py` (the agent domain's own expert,
+zero and random actions, the policies of `--policy` run directories) and prints the GW² of the
+plan it finds (the distortion that GWIL's pseudo-rewards sum to), on every `--subsample`th step,
+uniform masses, each trajectory's distances divided by its own max.
+
+    python experiments/time_alignment.py --policy experiments/policies/pendulum_cartpole-h100-uniform \\
+        --policy experiments/policies/pendulum_cartpole-h100-ramp
+
+Only a ranking: the main job has no such term yet. Writes JSON (default
+experiments/results/time_alignment_<pair>.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import envs  # noqa: E402
+from gw_alignment import candidates  # noqa: E402  (beside this script)
+from gwil_jax import cli, demos, run  # noqa: E402
+
+
+def distances(x: np.ndarray) -> np.ndarray:
+    """(T, T) Euclidean distances between the rows of x (T, d), divided by their max."""
+    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+    return d / max(d.max(), 1e-12)
+
+
+def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float) -> float:
+    """GW² of the fused-GW plan between uniform measures on C_e (n, n) and C_a (m, m), with the
+    time-alignment cost M_ij = (t_i / n − t_j / m)² weighted 1 − alpha (alpha = 1: plain GW)."""
+    import ot
+
+    n, m = len(C_e), len(C_a)
+    p, q = ot.unif(n), ot.unif(m)
+    if alpha == 1.0:
+        plan = ot.gromov.gromov_wasserstein(C_e, C_a, p, q, "square_loss")
+    else:
+        t_e, t_a = (np.arange(n) + 0.5) / n, (np.arange(m) + 0.5) / m
+        plan = ot.gromov.fused_gromov_wasserstein((t_e[:, None] - t_a[None]) ** 2, C_e, C_a, p, q, "square_loss",
+                                                  alpha=alpha)
+    return float(ot.gromov.gwloss(*ot.gromov.init_matrix(C_e, C_a, plan.sum(1), plan.sum(0), "square_loss"), plan))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
+    p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
+    p.add_argument("--alphas", default="1,0.9,0.5,0.2", help="weights of GW² against the time term, comma-separated")
+    p.add_argument("--subsample", type=int, default=8)
+    p.add_argument("--state-action", action="store_true", help="compare state-action pairs (default: states)")
+    p.add_argument("--agent-obs-dims", type=cli.index_tuple, help="agent observation dimensions to compare")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out")
+    args = p.parse_args(argv)
+    try:
+        alphas = [float(a) for a in args.alphas.split(",")]
+    except ValueError:
+        p.error(f"--alphas takes comma-separated numbers in (0, 1], got {args.alphas!r}")
+    if not all(0 < a <= 1 for a in alphas):
+        p.error(f"--alphas must lie in (0, 1], got {alphas}")
+    expert_env, agent_env = run.PAIRS[args.pair]
+    demo = demos.load(demos.shipped(expert_env))
+    agent = envs.make(agent_env)
+    if args.agent_obs_dims and max(args.agent_obs_dims) >= agent.observation_size:
+        p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
+
+    def features(obs, action, dims=None):
+        obs = np.asarray(obs, np.float64) if dims is None else np.asarray(obs, np.float64)[:, list(dims)]
+        x = np.concatenate([obs, np.asarray(action, np.float64)], 1) if args.state_action else obs
+        return x[:: args.subsample]
+
+    C_e = distances(features(demo.obs, demo.action))
+    trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
+    table = {}
+    for name, (obs, action, ret) in trajs.items():
+        C_a = distances(features(obs, action, args.agent_obs_dims))
+        table[name] = {"true_return": float(ret), **{f"alpha={a}": fused_gw2(C_e, C_a, a) for a in alphas}}
+    cols = [f"alpha={a}" for a in alphas]
+    best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
+    print(f"GW² of the fused-GW plan to the {expert_env} demo, every {args.subsample}th step, "
+          f"{'state-action' if args.state_action else 'state'} features, agent dims "
+          f"{args.agent_obs_dims or 'all'}; lowest per column *")
+    print(f"{'candidate':48s} {'return':>7s} " + " ".join(f"{c:>11s}" for c in cols))
+    for name, row in table.items():
+        print(f"{name:48s} {row['true_return']:7.0f} "
+              + " ".join(f"{row[c]:10.4f}{'*' if best[c] == name else ' '}" for c in cols))
+    expert = "agent-domain expert demo"
+    if expert in table:  # the expert's margin: the runner-up's GW² over the expert's (> 1: ranked first)
+        margins = {c: min(v[c] for n, v in table.items() if n != expert) / table[expert][c] for c in cols}
+        print("runner-up / expert: " + ", ".join(f"{c}: {v:.2f}" for c, v in margins.items()))
+    else:
+        margins = None
+    out = args.out or os.path.join("experiments", "results", f"time_alignment_{args.pair}.json")
+    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
+    with open(out, "w") as f:
+        json.dump({"pair": args.pair, "subsample": args.subsample, "state_action": args.state_action,
+                   "agent_obs_dims": args.agent_obs_dims, "alphas": alphas, "table": table,
+                   "runner_up_over_expert": margins}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
