@@ -11,7 +11,8 @@ T_A)², breaks both symmetries: fused GW (Vayer et al. 2019), minimising
 `fused_gromov_wasserstein` for each candidate of `gw_alignment.py` (the agent domain's own expert,
 zero and random actions, the policies of `--policy` run directories) and prints the GW² of the
 plan it finds (the distortion that GWIL's pseudo-rewards sum to), on every `--subsample`th step,
-uniform masses, each trajectory's distances divided by its own max.
+uniform masses, each trajectory's distances divided by its own max (or, `--distance-scale expert`,
+by the demo's).
 
     python experiments/time_alignment.py --policy experiments/policies/pendulum_cartpole-h100-uniform \\
         --policy experiments/policies/pendulum_cartpole-h100-ramp
@@ -38,9 +39,8 @@ from gwil_jax import cli, demos, run  # noqa: E402
 
 
 def distances(x: np.ndarray) -> np.ndarray:
-    """(T, T) Euclidean distances between the rows of x (T, d), divided by their max."""
-    d = np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
-    return d / max(d.max(), 1e-12)
+    """(T, T) Euclidean distances between the rows of x (T, d)."""
+    return np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
 
 
 def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float) -> float:
@@ -67,6 +67,9 @@ def main(argv=None):
     p.add_argument("--subsample", type=int, default=8)
     p.add_argument("--state-action", action="store_true", help="compare state-action pairs (default: states)")
     p.add_argument("--agent-obs-dims", type=cli.index_tuple, help="agent observation dimensions to compare")
+    p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare")
+    p.add_argument("--distance-scale", choices=["own", "expert"], default="own",
+                   help="divide each trajectory's distances by its own max (the paper) or by the demo's")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out")
     args = p.parse_args(argv)
@@ -81,23 +84,29 @@ def main(argv=None):
     agent = envs.make(agent_env)
     if args.agent_obs_dims and max(args.agent_obs_dims) >= agent.observation_size:
         p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
+    if args.expert_obs_dims and max(args.expert_obs_dims) >= demo.obs.shape[1]:
+        p.error(f"--expert-obs-dims must lie in 0..{demo.obs.shape[1] - 1}")
 
     def features(obs, action, dims=None):
         obs = np.asarray(obs, np.float64) if dims is None else np.asarray(obs, np.float64)[:, list(dims)]
         x = np.concatenate([obs, np.asarray(action, np.float64)], 1) if args.state_action else obs
         return x[:: args.subsample]
 
-    C_e = distances(features(demo.obs, demo.action))
+    C_e = distances(features(demo.obs, demo.action, args.expert_obs_dims))
+    demo_max = max(C_e.max(), 1e-12)
+    C_e = C_e / demo_max
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
     table = {}
     for name, (obs, action, ret) in trajs.items():
         C_a = distances(features(obs, action, args.agent_obs_dims))
+        C_a = C_a / (demo_max if args.distance_scale == "expert" else max(C_a.max(), 1e-12))
         table[name] = {"true_return": float(ret), **{f"alpha={a}": fused_gw2(C_e, C_a, a) for a in alphas}}
     cols = [f"alpha={a}" for a in alphas]
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
     print(f"GW² of the fused-GW plan to the {expert_env} demo, every {args.subsample}th step, "
-          f"{'state-action' if args.state_action else 'state'} features, agent dims "
-          f"{args.agent_obs_dims or 'all'}; lowest per column *")
+          f"{'state-action' if args.state_action else 'state'} features, dims compared: demo "
+          f"{args.expert_obs_dims or 'all'}, agent {args.agent_obs_dims or 'all'}, distances scaled by the "
+          f"{args.distance_scale} max; lowest per column *")
     print(f"{'candidate':48s} {'return':>7s} " + " ".join(f"{c:>11s}" for c in cols))
     for name, row in table.items():
         print(f"{name:48s} {row['true_return']:7.0f} "
@@ -112,7 +121,8 @@ def main(argv=None):
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "subsample": args.subsample, "state_action": args.state_action,
-                   "agent_obs_dims": args.agent_obs_dims, "alphas": alphas, "table": table,
+                   "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
+                   "distance_scale": args.distance_scale, "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 
 
