@@ -28,6 +28,7 @@ import json
 import os
 import sys
 
+import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
@@ -35,12 +36,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import envs  # noqa: E402
 from gw_alignment import candidates  # noqa: E402  (beside this script)
-from gwil_jax import cli, demos, run  # noqa: E402
-
-
-def distances(x: np.ndarray) -> np.ndarray:
-    """(T, T) Euclidean distances between the rows of x (T, d)."""
-    return np.sqrt(((x[:, None] - x[None]) ** 2).sum(-1))
+from gwil_jax import cli, demos, gw, run  # noqa: E402
+from gwil_jax.gwil import check_obs_dims, compared_obs, feature_spread  # noqa: E402
 
 
 def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float) -> float:
@@ -81,25 +78,26 @@ def main(argv=None):
         p.error(f"--alphas must lie in (0, 1], got {alphas}")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(demos.shipped(expert_env))
-    agent = envs.make(agent_env)
-    if args.agent_obs_dims and max(args.agent_obs_dims) >= agent.observation_size:
-        p.error(f"--agent-obs-dims must lie in 0..{agent.observation_size - 1}")
-    if args.expert_obs_dims and max(args.expert_obs_dims) >= demo.obs.shape[1]:
-        p.error(f"--expert-obs-dims must lie in 0..{demo.obs.shape[1] - 1}")
+    expert, agent = envs.make(expert_env), envs.make(agent_env)
 
-    def features(obs, action, dims=None):
-        obs = np.asarray(obs, np.float64) if dims is None else np.asarray(obs, np.float64)[:, list(dims)]
-        x = np.concatenate([obs, np.asarray(action, np.float64)], 1) if args.state_action else obs
-        return x[:: args.subsample]
+    def features(task, obs, action, dims, what):
+        """Every `subsample`-th step's features as the main job builds them (`compared_obs`)."""
+        obs = compared_obs(jnp.asarray(obs), dims, task, what)
+        return task.features(obs, jnp.asarray(action), not args.state_action)[:: args.subsample]
 
-    C_e = distances(features(demo.obs, demo.action, args.expert_obs_dims))
-    demo_max = max(C_e.max(), 1e-12)
-    C_e = C_e / demo_max
+    try:
+        check_obs_dims(args.agent_obs_dims, agent, "--agent-obs-dims")  # before the rollouts
+        x_e = features(expert, demo.obs, demo.action, args.expert_obs_dims, "--expert-obs-dims")
+    except ValueError as e:  # an obs dimension the task lacks
+        p.error(str(e))
+    demo_max = feature_spread(x_e)
+    C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
     table = {}
     for name, (obs, action, ret) in trajs.items():
-        C_a = distances(features(obs, action, args.agent_obs_dims))
-        C_a = C_a / (demo_max if args.distance_scale == "expert" else max(C_a.max(), 1e-12))
+        x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims")
+        scale = demo_max if args.distance_scale == "expert" else None
+        C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret), **{f"alpha={a}": fused_gw2(C_e, C_a, a) for a in alphas}}
     cols = [f"alpha={a}" for a in alphas]
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}

@@ -16,15 +16,18 @@ from typing import Any, Dict, NamedTuple
 import numpy as np
 
 
-# The demos that ship with gwil_jax, in the repository beside the package: `experiments/demos/`.
-SHIPPED = os.path.join("experiments", "demos")
 _REPOSITORY = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
+def shipped_name(env: str) -> str:
+    """`experiments/demos/<env>.npz`: where the demo of task `env` ships, relative to the repository."""
+    return os.path.join("experiments", "demos", f"{env}.npz")
+
+
 def shipped(env: str) -> str:
-    """The path of the shipped demo of task `env`, `experiments/demos/<env>.npz` in the checkout
-    that holds this package, whichever directory the command runs in (the file may not exist)."""
-    return os.path.join(_REPOSITORY, SHIPPED, f"{env}.npz")
+    """The path of the shipped demo of task `env` in the checkout that holds this package,
+    whichever directory the command runs in (the file may not exist)."""
+    return os.path.join(_REPOSITORY, shipped_name(env))
 
 
 class Demo(NamedTuple):

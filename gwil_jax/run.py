@@ -231,7 +231,7 @@ def run(args) -> dict:
     run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
     # A shipped demo is recorded by its place in the repository, so that a run directory can be
     # resumed from another checkout or machine.
-    demo_name = args.demo or os.path.join(demos.SHIPPED, f"{cfg.expert_env}.npz")
+    demo_name = args.demo or demos.shipped_name(cfg.expert_env)
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_name)
     cfg_json = json.dumps(record, sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(GWILConfig()))
