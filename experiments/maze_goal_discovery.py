@@ -1,0 +1,68 @@
+"""When does a maze run first reach the goal: in a training episode, or in an evaluation?
+
+The maze's episodes end only in the goal disc, so a logged iteration whose mean training-episode
+length (`episode_length`: over its episodes and seeds) falls below the horizon had at least one
+stochastic-policy episode reach the goal; an evaluation whose `eval/terminated` is above 0 had a
+deterministic episode reach it. The horizon is iteration 1's episode length (its random actions
+never reach the goal, 0.44 from the start round a U). For each log this prints the iteration of
+the first of each, how many iterations had a training episode at the goal, and the share of
+evaluations with one there (`eval_goal_share`):
+
+    python experiments/maze_goal_discovery.py                      # every maze log shipped
+    python experiments/maze_goal_discovery.py runs/maze/metrics.jsonl
+
+Prints a table and writes JSON (default experiments/results/maze_goal_discovery.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def discovery(rows: list) -> dict:
+    """What one run's metrics rows (dicts, in iteration order) say about reaching the goal."""
+    horizon = rows[0]["episode_length"]
+    train = [r["iteration"] for r in rows if r["episode_length"] < horizon - 1e-4]
+    evals = [r for r in rows if "eval/terminated" in r]
+    goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
+    return dict(iterations=rows[-1]["iteration"], horizon=horizon,
+                first_training_goal=train[0] if train else None, training_goal_iterations=len(train),
+                first_eval_goal=goal_evals[0] if goal_evals else None,
+                eval_goal_share=len(goal_evals) / max(len(evals), 1), evaluations=len(evals))
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("logs", nargs="*", help="metrics.jsonl files (default: experiments/logs/gwil-maze_reflected-*)")
+    p.add_argument("--out", default=os.path.join(HERE, "results", "maze_goal_discovery.json"))
+    args = p.parse_args(argv)
+    paths = args.logs or sorted(glob.glob(os.path.join(HERE, "logs", "gwil-maze_reflected-*.jsonl")))
+    if not paths:
+        p.error("no metrics logs given or found")
+    table = {}
+    for path in paths:
+        if not os.path.isfile(path):
+            p.error(f"log not found: {path}")
+        rows = [json.loads(line) for line in open(path) if line.strip()]
+        if not rows or "episode_length" not in rows[0]:
+            p.error(f"{path} has no episode_length rows (not a gwil_jax.run metrics log)")
+        table[os.path.basename(path)] = discovery(rows)
+    fmt = "{:<58} {:>6} {:>12} {:>8} {:>11} {:>13}"
+    print(fmt.format("log", "iters", "first train", "train n", "first eval", "evals w/ goal"))
+    for name, d in table.items():
+        print(fmt.format(name[:58], d["iterations"], str(d["first_training_goal"] or "-"),
+                         d["training_goal_iterations"], str(d["first_eval_goal"] or "-"),
+                         f"{d['eval_goal_share']:.0%}"))
+    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(table, f, indent=1)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
