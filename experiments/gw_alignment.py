@@ -71,6 +71,7 @@ def replay_then_rest(actions: np.ndarray, n: int):
     return act
 
 
+AGENT_EXPERT = "agent-domain expert demo"  # the candidate of the agent task's own shipped demo
 MIRROR = "expert demo, reflected"
 
 
@@ -84,7 +85,7 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
     scripted, must_retrace = {}, {}  # name → the demo's steps the replay must retrace
     if os.path.exists(own):
         d = demos.load(own)
-        out["agent-domain expert demo"] = (d.obs, d.action, float(d.reward.sum()))
+        out[AGENT_EXPERT] = (d.obs, d.action, float(d.reward.sum()))
         for part in PARTS:
             name, n = f"expert's first {part:.0%}, then zero actions", int(part * len(d.action))
             scripted[name], must_retrace[name] = replay_then_rest(d.action, n), d.obs[:n]
@@ -225,7 +226,7 @@ def main(argv=None):
         for name, row in table.items():
             cells = " ".join(f"{row[c + ' coupled corr']:+19.2f} " for c in cols)
             print(f"{name:44s} {row['true_return']:7.0f} {cells}")
-    aligned = {c: best[c] in ("agent-domain expert demo", MIRROR) for c in cols}
+    aligned = {c: best[c] in (AGENT_EXPERT, MIRROR) for c in cols}
     print("aligned (an expert's path is closest): " + ", ".join(f"{c}: {v}" for c, v in aligned.items()))
     out = args.out or os.path.join("experiments", "results", f"gw_alignment_{args.pair}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)

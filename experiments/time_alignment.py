@@ -35,7 +35,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import envs  # noqa: E402
-from gw_alignment import candidates  # noqa: E402  (beside this script)
+from gw_alignment import AGENT_EXPERT, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos, gw, run  # noqa: E402
 from gwil_jax.gwil import check_obs_dims, compared_obs, feature_spread  # noqa: E402
 
@@ -93,10 +93,10 @@ def main(argv=None):
     demo_max = feature_spread(x_e)
     C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
+    scale = demo_max if args.distance_scale == "expert" else None
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims")
-        scale = demo_max if args.distance_scale == "expert" else None
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret), **{f"alpha={a}": fused_gw2(C_e, C_a, a) for a in alphas}}
     cols = [f"alpha={a}" for a in alphas]
@@ -109,9 +109,9 @@ def main(argv=None):
     for name, row in table.items():
         print(f"{name:48s} {row['true_return']:7.0f} "
               + " ".join(f"{row[c]:10.4f}{'*' if best[c] == name else ' '}" for c in cols))
-    expert = "agent-domain expert demo"
-    if expert in table:  # the expert's margin: the runner-up's GW² over the expert's (> 1: ranked first)
-        margins = {c: min(v[c] for n, v in table.items() if n != expert) / table[expert][c] for c in cols}
+    if AGENT_EXPERT in table:  # the expert's margin: the runner-up's GW² over the expert's (> 1: ranked first)
+        margins = {c: min(v[c] for n, v in table.items() if n != AGENT_EXPERT) / table[AGENT_EXPERT][c]
+                   for c in cols}
         print("runner-up / expert: " + ", ".join(f"{c}: {v:.2f}" for c, v in margins.items()))
     else:
         margins = None
