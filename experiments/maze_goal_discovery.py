@@ -48,9 +48,13 @@ def main(argv=None):
     for path in paths:
         if not os.path.isfile(path):
             p.error(f"log not found: {path}")
-        rows = [json.loads(line) for line in open(path) if line.strip()]
-        if not rows or "episode_length" not in rows[0]:
-            p.error(f"{path} has no episode_length rows (not a gwil_jax.run metrics log)")
+        try:
+            with open(path) as f:
+                rows = [json.loads(line) for line in f if line.strip()]
+        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
+            p.error(f"{path} is not a JSONL log: {e}")
+        if not rows or not all(isinstance(r, dict) and {"iteration", "episode_length"} <= r.keys() for r in rows):
+            p.error(f"{path} has rows without iteration and episode_length (not a gwil_jax.run metrics log)")
         table[os.path.basename(path)] = discovery(rows)
     fmt = "{:<58} {:>6} {:>12} {:>8} {:>11} {:>13}"
     print(fmt.format("log", "iters", "first train", "train n", "first eval", "evals w/ goal"))
