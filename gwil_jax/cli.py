@@ -16,6 +16,7 @@ class UsageError(Exception):
 
 # The one config field a resume may change: a run may be trained on for more iterations.
 RESUMABLE_CHANGES = ("num_iterations",)
+LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 
 def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
@@ -32,6 +33,7 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+        _read_log(os.path.join(run_dir, LOG_FILE))  # a damaged log is refused before anything is written
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
 
@@ -86,6 +88,45 @@ def sac_overrides(args) -> dict:
         if getattr(args, flag) is not None:
             out[flag] = getattr(args, flag)
     return out
+
+
+def _read_log(log_path: str) -> tuple:
+    """(rows, lines) of a run's JSONL log, one row per logged iteration (each with "iteration"),
+    without a last line cut off mid-write by a kill; a missing log: ([], []). Any other line
+    that is not a row: `UsageError`."""
+    if not os.path.exists(log_path):
+        return [], []
+    with open(log_path) as f:
+        lines = f.read().splitlines(keepends=True)
+    rows = []
+    for n, line in enumerate(lines, 1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            row = None
+        if not (isinstance(row, dict) and isinstance(row.get("iteration"), int)):
+            if n == len(lines):
+                break
+            raise UsageError(f"--resume: line {n} of {log_path} is not a log row")
+        rows.append(row)
+    return rows, lines
+
+
+def resume_log(run_dir: str, upto_iteration: int) -> list:
+    """The rows of a run's log (`LOG_FILE`) up to `upto_iteration`, the restored checkpoint's,
+    and the file cut to hold just them. A run killed between checkpoints has logged iterations
+    that the resumed run trains and logs again, and may have left its last line cut off; without
+    the cut the log would hold those iterations twice."""
+    log_path = os.path.join(run_dir, LOG_FILE)
+    rows, lines = _read_log(log_path)
+    rows = [row for row in rows if row["iteration"] <= upto_iteration]
+    kept = [line if line.endswith("\n") else line + "\n" for line in lines[:len(rows)]]
+    if kept != lines:
+        tmp = log_path + ".tmp"
+        with open(tmp, "w") as f:
+            f.writelines(kept)
+        os.replace(tmp, log_path)
+    return rows
 
 
 def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) -> bool:

@@ -247,8 +247,9 @@ def run(args) -> dict:
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
         state = layout.place(checkpoint.restore_latest(mgr, state) or state)
-    log_path = os.path.join(run_dir, "metrics.jsonl")
-    rows = [json.loads(line) for line in open(log_path)] if args.resume and os.path.exists(log_path) else []
+    start = int(np.asarray(state.iteration)[0])
+    log_path = os.path.join(run_dir, cli.LOG_FILE)
+    rows = cli.resume_log(run_dir, start) if args.resume else []
     try:
         from tensorboardX import SummaryWriter
 
@@ -256,7 +257,6 @@ def run(args) -> dict:
     except ImportError:
         writer = None
     t0 = time.time() - (rows[-1]["seconds"] if rows else 0.0)
-    start = int(np.asarray(state.iteration)[0])
     bar = tqdm(range(start, cfg.num_iterations), initial=start, total=cfg.num_iterations, desc=pair,
                file=sys.stderr, disable=None)
     log = open(log_path, "a")

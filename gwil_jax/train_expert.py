@@ -61,17 +61,6 @@ def _versions():
     return out
 
 
-def _logged_seconds(log_path: str, upto_iteration: int) -> float:
-    """Training seconds logged by earlier runs in this run dir, up to the resumed iteration."""
-    seconds = 0.0
-    if os.path.exists(log_path):
-        for line in open(log_path):
-            row = json.loads(line)
-            if row["iteration"] <= upto_iteration:
-                seconds = row["seconds"]
-    return seconds
-
-
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m gwil_jax.train_expert", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -128,8 +117,9 @@ def run(args) -> dict:
         state = restored if restored is not None else state
     start_iter = int(state.iteration)
     eval_key = jax.random.PRNGKey(args.seed + 10_000)
-    log_path = os.path.join(run_dir, "metrics.jsonl")
-    t0, scores = time.time() - _logged_seconds(log_path, start_iter), None  # seconds count across resumes
+    log_path = os.path.join(run_dir, cli.LOG_FILE)
+    rows = cli.resume_log(run_dir, start_iter) if args.resume else []
+    t0, scores = time.time() - (rows[-1]["seconds"] if rows else 0.0), None  # seconds count across resumes
     log = open(log_path, "a")
     t_run = time.time()
     bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,

@@ -90,9 +90,20 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     stored = json.load(open(run_dir / "config.json"))
     assert stored.pop("gw_coarsen") == 1
     (run_dir / "config.json").write_text(json.dumps(stored))
+    # A run killed between checkpoints has logged past the last one, its last line maybe cut off:
+    # the resumed run logs those iterations again, once, and counts time from the checkpoint's.
+    with open(run_dir / "metrics.jsonl", "a") as f:
+        f.write(json.dumps({"iteration": 3, "seconds": 1e6}) + '\n{"iteration": 4, "sec')
     summary = run.main(tiny(demo_path, run_dir, "--iterations", "3", "--resume", "--no-video"))
     assert summary["iterations"] == 3 and json.load(open(run_dir / "config.json"))["num_iterations"] == 3
-    assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == [1, 2, 3]
+    rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
+    assert [r["iteration"] for r in rows] == [1, 2, 3] and summary["seconds"] < 1e5
+    with open(run_dir / "metrics.jsonl", "a") as f:  # damage other than a cut-off last line is refused
+        f.write("not json\n" + json.dumps({"iteration": 4, "seconds": 1.0}) + "\n")
+    with pytest.raises(SystemExit):
+        run.main(tiny(demo_path, run_dir, "--iterations", "4", "--resume", "--no-video"))
+    assert capsys.readouterr().err.strip().endswith("metrics.jsonl is not a log row")
+    assert json.load(open(run_dir / "config.json"))["num_iterations"] == 3
     with pytest.raises(SystemExit):
         run.main(tiny(demo_path, run_dir, "--iterations", "3", "--num-envs", "2", "--resume"))
     assert "another config" in capsys.readouterr().err

@@ -102,7 +102,12 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     # Interrupted after the first iteration (a zero-minute budget), then resumed to the end.
     train_expert.main(TINY + ["--run-dir", parts, "--minutes", "0", "--no-demo"])
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["iterations"] == 1
+    # As if killed later, before the next checkpoint: a row past it and a line cut off mid-write.
+    with open(os.path.join(parts, "metrics.jsonl"), "a") as f:
+        f.write(json.dumps({"iteration": 2, "seconds": 1e6}) + '\n{"iteration": 3, "sec')
     train_expert.main(TINY + ["--run-dir", parts, "--resume", "--no-demo"])
+    rows = [json.loads(line) for line in open(os.path.join(parts, "metrics.jsonl"))]
+    assert [r["iteration"] for r in rows] == [2, 4] and all(r["seconds"] < 1e5 for r in rows)
     cfg = train_expert.config_from(train_expert.parse(TINY))
     a, b = _final_actor(whole, cfg), _final_actor(parts, cfg)
     assert int(a.iteration) == int(b.iteration) == 4
