@@ -117,6 +117,8 @@ def main(argv=None):
     p.add_argument("--env", help="run it in this registered task instead of its own (same spaces)")
     args = p.parse_args(argv)
     try:
+        if args.episodes < 1:
+            raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
         act = policy_lib.load(args.run_dir, args.seed)
         runner = mjx_returns if args.sim == "mjx" else dm_control_returns
         name = task_for(act, args.env)

@@ -46,7 +46,8 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     for path in (config_path, policy_path):
         if not os.path.isfile(path):
             raise FileNotFoundError(f"{path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
-    cfg = json.load(open(config_path))
+    with open(config_path) as f:
+        cfg = json.load(f)
     expert = "seeds" not in cfg  # train_expert's TrainConfig: one unstacked actor
     seeds = 1 if expert else cfg["seeds"]
     if not 0 <= seed < seeds:
@@ -63,7 +64,8 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
 
     # Shapes only: the stored arrays replace every leaf.
     template = jax.eval_shape(lambda: actor_of(keys[0]) if expert else jax.vmap(actor_of)(keys))
-    params = flax.serialization.from_bytes(template, open(policy_path, "rb").read())
+    with open(policy_path, "rb") as f:
+        params = flax.serialization.from_bytes(template, f.read())
     if not expert:
         params = jax.tree.map(lambda x: x[seed], params)
     act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))

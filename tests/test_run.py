@@ -82,6 +82,9 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
         evaluate.main([str(run_dir), "--env", "pendulum_swingup"])
     assert capsys.readouterr().err.strip() == ("error: pendulum_swingup has observation size 3 and action size 1; "
                                                "the policy's (cartpole_swingup) are 5 and 1")
+    with pytest.raises(SystemExit):
+        evaluate.main([str(run_dir), "--episodes", "0"])
+    assert capsys.readouterr().err.strip() == "error: --episodes must be at least 1, got 0"
     with pytest.raises(ValueError, match="out of range"):
         policy.load(str(run_dir), seed=2)
 
