@@ -405,3 +405,21 @@ def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tm
         assert cli.use_compile_cache() == str(tmp_path / "gwil_jax" / "jax") == jax.config.jax_compilation_cache_dir
     finally:
         jax.config.update("jax_compilation_cache_dir", before)
+
+
+def test_resume_log_cuts_back_to_the_checkpoint(tmp_path):
+    """A run killed between checkpoints: its log is cut to the restored iteration, a last line cut
+    off mid-write goes, and a kept last row missing its newline gets one (the next row appends)."""
+    log = tmp_path / cli.LOG_FILE
+    assert cli.resume_log(str(tmp_path), 5) == [] and not log.exists()
+    row = lambda i: json.dumps({"iteration": i, "seconds": float(i)})  # noqa: E731
+    log.write_text(row(1) + "\n" + row(2) + "\n" + row(3) + "\n" + '{"iteration": 4, "sec')
+    assert [r["iteration"] for r in cli.resume_log(str(tmp_path), 2)] == [1, 2]
+    assert log.read_text() == row(1) + "\n" + row(2) + "\n"
+    log.write_text(row(1) + "\n" + row(2))
+    assert len(cli.resume_log(str(tmp_path), 2)) == 2 and log.read_text() == row(1) + "\n" + row(2) + "\n"
+    before = row(1) + "\n[]\n" + row(2) + "\n"
+    log.write_text(before)
+    with pytest.raises(cli.UsageError, match="line 2 of .* is not a log row"):
+        cli.resume_log(str(tmp_path), 2)
+    assert log.read_text() == before
