@@ -21,8 +21,9 @@ LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
     """A new run needs a new directory; `--resume` needs one started with the same config, up
-    to `RESUMABLE_CHANGES`. A field that the stored config lacks (written before the field
-    existed) counts as its value in `defaults`."""
+    to `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a last one cut
+    off by a kill. A field that the stored config lacks (written before the field existed)
+    counts as its value in `defaults`."""
     config_path = os.path.join(run_dir, "config.json")
     if resume:
         if not os.path.isfile(config_path):
