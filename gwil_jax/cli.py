@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import os
 import sys
@@ -120,7 +121,9 @@ def resume_log(run_dir: str, upto_iteration: int) -> list:
     the cut the log would hold those iterations twice."""
     log_path = os.path.join(run_dir, LOG_FILE)
     rows, lines = _read_log(log_path)
-    rows = [row for row in rows if row["iteration"] <= upto_iteration]
+    # The rows up to the first one past the checkpoint, not every row at or before it: a log that
+    # holds iterations twice (written before this cut existed) keeps lines and rows in step.
+    rows = list(itertools.takewhile(lambda row: row["iteration"] <= upto_iteration, rows))
     kept = [line if line.endswith("\n") else line + "\n" for line in lines[:len(rows)]]
     if kept != lines:
         tmp = log_path + ".tmp"

@@ -418,6 +418,9 @@ def test_resume_log_cuts_back_to_the_checkpoint(tmp_path):
     assert log.read_text() == row(1) + "\n" + row(2) + "\n"
     log.write_text(row(1) + "\n" + row(2))
     assert len(cli.resume_log(str(tmp_path), 2)) == 2 and log.read_text() == row(1) + "\n" + row(2) + "\n"
+    log.write_text("".join(row(i) + "\n" for i in (1, 2, 3, 2, 3)))  # iterations twice, by an older resume
+    assert [r["iteration"] for r in cli.resume_log(str(tmp_path), 2)] == [1, 2]
+    assert log.read_text() == row(1) + "\n" + row(2) + "\n"
     before = row(1) + "\n[]\n" + row(2) + "\n"
     log.write_text(before)
     with pytest.raises(cli.UsageError, match="line 2 of .* is not a log row"):
