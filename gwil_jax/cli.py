@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import itertools
 import json
+import math
 import os
 import sys
 from typing import Callable, Optional
@@ -21,7 +22,7 @@ LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 
 def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
-    """A new run needs a new directory; `--resume` needs one started with the same config, up
+    """A new run needs a new directory that can be created; `--resume` needs one started with the same config, up
     to `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a last one cut
     off by a kill. A field that the stored config lacks (written before the field existed)
     counts as its value in `defaults`."""
@@ -38,6 +39,12 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         _read_log(os.path.join(run_dir, LOG_FILE))  # a damaged log is refused before anything is written
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
+    else:  # refused now, not after the compile, with nothing created
+        ancestor = os.path.dirname(os.path.abspath(run_dir))
+        while not os.path.exists(ancestor):
+            ancestor = os.path.dirname(ancestor)
+        if not (os.path.isdir(ancestor) and os.access(ancestor, os.W_OK)):
+            raise UsageError(f"cannot create the run directory {run_dir}: {ancestor} is not a writable directory")
 
 
 def json_fields(config) -> dict:
@@ -72,6 +79,28 @@ def index_tuple(text: str) -> tuple:
         return tuple(int(i) for i in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated indices such as 2,3, got {text!r}") from None
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1 (an iteration count or period)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0 (a budget in minutes)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
 
 
 def sac_overrides(args) -> dict:
@@ -151,9 +180,13 @@ def report(bar, done: int, seconds: float, line: bool = True, **metrics: str) ->
 
 
 def write_config(run_dir: str, config_json: str) -> None:
-    os.makedirs(run_dir, exist_ok=True)
-    with open(os.path.join(run_dir, "config.json"), "w") as f:
-        f.write(config_json)
+    """Create `run_dir` if need be and write its config.json; UsageError where it cannot be written."""
+    try:
+        os.makedirs(run_dir, exist_ok=True)
+        with open(os.path.join(run_dir, "config.json"), "w") as f:
+            f.write(config_json)
+    except OSError as e:
+        raise UsageError(f"cannot write the run directory {run_dir}: {e.strerror or e}") from None
 
 
 def use_compile_cache() -> Optional[str]:

@@ -15,6 +15,7 @@ The task's true reward is only logged (and used if `external_reward_weight` > 0)
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Callable, Dict, NamedTuple, Optional, Tuple
 
 import flax
@@ -140,8 +141,10 @@ class GWILConfig:
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
-        if not self.time_feature >= 0:
-            raise ValueError(f"time_feature must be >= 0, got {self.time_feature!r}")
+        if not (math.isfinite(self.time_feature) and self.time_feature >= 0):
+            raise ValueError(f"time_feature must be finite and >= 0, got {self.time_feature!r}")
+        if not math.isfinite(self.external_reward_weight):
+            raise ValueError(f"external_reward_weight must be finite, got {self.external_reward_weight!r}")
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
             raise ValueError(f"gw_epsilon must be positive, got {self.gw_epsilon!r}")
         if self.num_envs * self.episode_length > self.replay_capacity:

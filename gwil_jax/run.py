@@ -124,10 +124,11 @@ def parse(argv):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
                                                "when they divide evenly, else the episodes and SAC batches")
-    p.add_argument("--minutes", type=float, help="wall-clock budget of training (counted across resumes): "
-                                                 "stop after the last iteration and evaluation that fit it")
-    p.add_argument("--eval-every", type=int, default=5)
-    p.add_argument("--checkpoint-every", type=int, default=10)
+    p.add_argument("--minutes", type=cli.positive_float,
+                   help="wall-clock budget of training (counted across resumes): "
+                        "stop after the last iteration and evaluation that fit it")
+    p.add_argument("--eval-every", type=cli.positive_int, default=5)
+    p.add_argument("--checkpoint-every", type=cli.positive_int, default=10)
     p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--no-video", action="store_true", help="skip the MP4 of the agent beside the expert")
@@ -135,6 +136,8 @@ def parse(argv):
 
 
 def config_from(args) -> GWILConfig:
+    if args.pair is not None and (args.expert_env or args.agent_env):
+        raise cli.UsageError("pass --pair, or --expert-env with --agent-env, not both")
     if args.pair is not None:
         if args.pair not in PAIRS:
             raise cli.UsageError(f"unknown pair {args.pair!r}; known pairs: {', '.join(PAIRS)}")

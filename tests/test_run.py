@@ -120,7 +120,11 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
         (["--gw-starts", "0"], "gw_starts must be at least 1"),
         (["--agent-obs-dims", "1,1"], "agent_obs_dims must be distinct"),
         (["--agent-obs-dims", "0,5"], "agent_obs_dims of cartpole_swingup [0, 5] must lie in 0..4"),
+        (["--expert-env", "cheetah_run"], "pass --pair, or --expert-env with --agent-env, not both"),
+        (["--external-reward-weight", "nan"], "external_reward_weight must be finite"),
+        (["--run-dir", str(tmp_path / "a_file" / "run")], "a_file is not a writable directory"),
     ]
+    (tmp_path / "a_file").write_text("")
     wrong_dims = str(tmp_path / "cheetah.npz")
     demos.save(wrong_dims, demos.Demo(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     base = tiny(demo_path, tmp_path / "fresh")
@@ -129,6 +133,13 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
             run.main(base + extra)
         err = capsys.readouterr().err.strip()
         assert e.value.code == 2 and message in err and len(err.splitlines()) == 1
+    for extra, message in [(["--eval-every", "0"], "argument --eval-every: must be at least 1, got 0"),
+                           (["--checkpoint-every", "x"], "argument --checkpoint-every: expected an integer"),
+                           (["--minutes", "0"], "argument --minutes: must be a positive number, got 0")]:
+        with pytest.raises(SystemExit) as e:  # argparse's: the usage line, then the error
+            run.main(base + extra)
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and message in err.splitlines()[-1], err
     with pytest.raises(SystemExit):
         run.main(["--expert-env", "cheetah_run", "--agent-env", "walker_walk", "--demo", wrong_dims,
                   "--run-dir", str(tmp_path / "fresh")])
