@@ -39,12 +39,21 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         _read_log(os.path.join(run_dir, LOG_FILE))  # a damaged log is refused before anything is written
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
-    else:  # refused now, not after the compile, with nothing created
-        ancestor = os.path.dirname(os.path.abspath(run_dir))
-        while not os.path.exists(ancestor):
-            ancestor = os.path.dirname(ancestor)
-        if not (os.path.isdir(ancestor) and os.access(ancestor, os.W_OK)):
-            raise UsageError(f"cannot create the run directory {run_dir}: {ancestor} is not a writable directory")
+    else:
+        check_creatable(run_dir, "the run directory")
+
+
+def check_creatable(path: str, what: str) -> None:
+    """UsageError unless `path`, a file or directory that is not there yet or a file to replace,
+    could be written (its missing parent directories made too): checked at the start, not after
+    the compile or the training, and nothing is made."""
+    if os.path.isdir(path):
+        raise UsageError(f"cannot write {what} {path}: it is a directory")
+    ancestor = os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(ancestor):
+        ancestor = os.path.dirname(ancestor)
+    if not (os.path.isdir(ancestor) and os.access(ancestor, os.W_OK)):
+        raise UsageError(f"cannot write {what} {path}: {ancestor} is not a writable directory")
 
 
 def json_fields(config) -> dict:

@@ -105,6 +105,9 @@ def run(args) -> dict:
     run_dir = args.run_dir or os.path.join("runs", f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(train.TrainConfig()))
+    demo_out = None if args.no_demo else args.demo_out or demos.shipped(args.env)
+    if demo_out is not None:
+        cli.check_creatable(demo_out, "the demo")
     cli.write_config(run_dir, cfg_json)
 
     from tqdm import tqdm
@@ -146,16 +149,15 @@ def run(args) -> dict:
     summary = {"env": args.env, "eval_return": scores["eval/return"], "eval_terminated": scores["eval/terminated"],
                "iterations": int(state.iteration),
                "env_steps": int(state.env_steps), "train_seconds": wall, "run_dir": run_dir}
-    if not args.no_demo:
+    if demo_out is not None:
         ep = jax.device_get(record(state, jax.random.PRNGKey(args.seed + 20_000)))
         n = int(ep["valid"].sum())
         meta = {"env": args.env, "return": float(ep["reward"][:n].sum()), "seed": args.seed,
                 "training_env_steps": int(state.env_steps), "training_iterations": int(state.iteration),
                 "wall_clock_s": wall, "device": jax.devices()[0].device_kind, "versions": _versions(),
                 "config": json.loads(cfg_json)}
-        out = args.demo_out or demos.shipped(args.env)
-        demos.save(out, demos.Demo(ep["obs"][:n], ep["action"][:n], ep["reward"][:n], meta))
-        summary.update(demo=out, demo_return=meta["return"], demo_steps=n)
+        demos.save(demo_out, demos.Demo(ep["obs"][:n], ep["action"][:n], ep["reward"][:n], meta))
+        summary.update(demo=demo_out, demo_return=meta["return"], demo_steps=n)
     print(json.dumps(summary))
     return summary
 

@@ -99,8 +99,8 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     np.testing.assert_allclose(d.meta["return"], d.reward.sum(), rtol=1e-6)
     assert len(open(os.path.join(whole, "metrics.jsonl")).readlines()) == 2
 
-    # Interrupted after the first iteration (a zero-minute budget), then resumed to the end.
-    train_expert.main(TINY + ["--run-dir", parts, "--minutes", "0", "--no-demo"])
+    # Interrupted after the first iteration (a budget of 60 µs), then resumed to the end.
+    train_expert.main(TINY + ["--run-dir", parts, "--minutes", "1e-6", "--no-demo"])
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["iterations"] == 1
     # As if killed later, before the next checkpoint: a row past it and a line cut off mid-write.
     with open(os.path.join(parts, "metrics.jsonl"), "a") as f:
@@ -122,6 +122,7 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
         (["--env", "hopper_hop"], "unknown task"),
         (["--num-envs", "0"], "num_envs must be at least 1"),
         (["--resume"], "no run to resume"),
+        (["--demo-out", "."], "cannot write the demo .: it is a directory"),
     ],
 )
 def test_expert_cli_bad_input_is_one_line(tmp_path, capsys, extra, message):
