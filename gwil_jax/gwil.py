@@ -204,8 +204,12 @@ def expert_features(demo: Demo, expert: envs.Task, cfg: GWILConfig) -> np.ndarra
         raise ValueError(f"the demo has obs/action dims {demo.obs.shape[1]}/{demo.action.shape[1]}, but "
                          f"{cfg.expert_env} has {expert.observation_size}/{expert.action_size}")
     obs = compared_obs(jnp.asarray(demo.obs), cfg.expert_obs_dims, expert, f"expert_obs_dims of {cfg.expert_env}")
-    feats = np.asarray(expert.features(obs, jnp.asarray(demo.action), cfg.state_only))
-    return feats[:: cfg.subsample]
+    feats = np.asarray(expert.features(obs, jnp.asarray(demo.action), cfg.state_only))[:: cfg.subsample]
+    if len(feats) < 2 or not np.any(np.ptp(feats, axis=0) > 0):
+        # D_E would be all zeros: GW² is then smallest for an agent that never moves.
+        raise ValueError(f"the demo's {len(feats)} compared step(s) are a single point in its features: "
+                         "GW has no distances to match")
+    return feats
 
 
 def feature_spread(x: jax.Array, mask: Optional[jax.Array] = None) -> jax.Array:

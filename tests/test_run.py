@@ -123,7 +123,9 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
         (["--expert-env", "cheetah_run"], "pass --pair, or --expert-env with --agent-env, not both"),
         (["--external-reward-weight", "nan"], "external_reward_weight must be finite"),
         (["--run-dir", str(tmp_path / "a_file" / "run")], "a_file is not a writable directory"),
+        (["--demo", str(tmp_path / "still.npz")], "single point in its features: GW has no distances to match"),
     ]
+    demos.save(str(tmp_path / "still.npz"), demos.Demo(np.ones((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     (tmp_path / "a_file").write_text("")
     wrong_dims = str(tmp_path / "cheetah.npz")
     demos.save(wrong_dims, demos.Demo(np.zeros((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
