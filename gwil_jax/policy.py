@@ -55,7 +55,8 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     env_name = cfg["env"] if expert else cfg["agent_env"]
     env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
     horizon = cfg["episode_length"] if cfg.get("observe_time") else None
-    agent = sac.make_sac(env.observation_size + (horizon is not None), env.action_size,
+    obs_size = env.observation_size  # a property that traces the task's reset: read it once
+    agent = sac.make_sac(obs_size + (horizon is not None), env.action_size,
                          sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
 
@@ -72,6 +73,9 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
 
     def policy(obs: np.ndarray, step: Optional[int] = None) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
+        if obs.ndim not in (1, 2) or obs.shape[-1] != obs_size:
+            raise ValueError(f"the policy of {env_name} takes observations of shape ({obs_size},) "
+                             f"or (N, {obs_size}), got {obs.shape}")
         if horizon is not None:
             if step is None:
                 raise ValueError(f"this policy observes time: pass step, the episode's step index (of {horizon})")
@@ -79,7 +83,7 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
         return np.asarray(act(obs))
 
     policy.env_name = env_name
-    policy.observation_size, policy.action_size = env.observation_size, env.action_size
+    policy.observation_size, policy.action_size = obs_size, env.action_size
     policy.action_repeat = int(cfg.get("action_repeat", 1))
     policy.horizon = horizon
     return policy

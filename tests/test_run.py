@@ -70,6 +70,9 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     act = policy.load(str(run_dir), seed=1)
     action = act(np.zeros(5))
     assert action.shape == (1,) and np.all(np.abs(action) <= 1)
+    np.testing.assert_allclose(act(np.zeros((3, 5)))[0], action, rtol=1e-6)  # a batch of observations
+    with pytest.raises(ValueError, match=r"takes observations of shape \(5,\) or \(N, 5\), got \(4,\)"):
+        act(np.zeros(4))
     for sim in ("mjx", "dm_control"):
         evaluate.main([str(run_dir), "--sim", sim, "--episodes", "1", "--seed", "1"])
         out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
