@@ -49,6 +49,8 @@ def check_creatable(path: str, what: str) -> None:
     the compile or the training, and nothing is made."""
     if os.path.isdir(path):
         raise UsageError(f"cannot write {what} {path}: it is a directory")
+    if os.path.exists(path) and not os.access(path, os.W_OK):
+        raise UsageError(f"cannot write {what} {path}: it is read-only")
     ancestor = os.path.dirname(os.path.abspath(path))
     while not os.path.exists(ancestor):
         ancestor = os.path.dirname(ancestor)

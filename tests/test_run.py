@@ -407,6 +407,22 @@ def test_minutes_budget_stops_on_the_last_pass_that_fits():
     assert cli.out_of_time(0.0, 0.1, minutes=0)
 
 
+def test_creatable_paths_are_checked_and_nothing_is_made(tmp_path):
+    cli.check_creatable(str(tmp_path / "new" / "deeper" / "x.npz"), "the demo")  # parents are made on writing
+    assert os.listdir(tmp_path) == []
+    (tmp_path / "file").write_text("")
+    with pytest.raises(cli.UsageError, match="file is not a writable directory"):
+        cli.check_creatable(str(tmp_path / "file" / "x.npz"), "the demo")
+    with pytest.raises(cli.UsageError, match="it is a directory"):
+        cli.check_creatable(str(tmp_path), "the demo")
+    locked = tmp_path / "locked.npz"
+    locked.write_text("")
+    locked.chmod(0o444)
+    if not os.access(locked, os.W_OK):  # root may write it regardless
+        with pytest.raises(cli.UsageError, match="it is read-only"):
+            cli.check_creatable(str(locked), "the demo")
+
+
 def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tmp_path, monkeypatch):
     import jax
 
