@@ -20,6 +20,7 @@ from typing import Callable, Dict, List, Tuple
 if "MUJOCO_GL" not in os.environ and not os.environ.get("DISPLAY") and ctypes.util.find_library("EGL"):
     os.environ["MUJOCO_GL"] = "egl"
 
+from envs import quiet_mjx  # noqa: F401  (before anything else imports mujoco.mjx)
 from envs import base
 from envs.base import AS_SHIPPED, FAST, FEW_ITERATIONS, MJXSettings, Task
 from envs.cartpole import CartpoleSwingup

@@ -3,6 +3,8 @@
 import dataclasses
 import json
 import os
+import subprocess
+import sys
 
 import chex
 import jax
@@ -421,6 +423,16 @@ def test_creatable_paths_are_checked_and_nothing_is_made(tmp_path):
     if not os.access(locked, os.W_OK):  # root may write it regardless
         with pytest.raises(cli.UsageError, match="it is read-only"):
             cli.check_creatable(str(locked), "the demo")
+
+
+def test_a_command_prints_only_its_own_output(tmp_path):
+    """Its stdout is its result (evaluate's: one JSON line), so nothing an import prints reaches
+    it (mujoco-mjx 4.1 prints two lines when NVIDIA Warp is absent); bad input: one stderr line."""
+    out = subprocess.run([sys.executable, "-m", "gwil_jax.evaluate", str(tmp_path / "no-run")],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert out.returncode == 2 and out.stdout == ""
+    assert out.stderr.strip().splitlines() == [f"error: {tmp_path / 'no-run' / 'config.json'} not found: "
+                                               f"is {tmp_path / 'no-run'} a gwil_jax.run or train_expert directory?"]
 
 
 def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tmp_path, monkeypatch):
