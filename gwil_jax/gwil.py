@@ -141,6 +141,13 @@ class GWILConfig:
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
+        compared = -(-self.episode_length // self.subsample)  # steps 0, k, 2k, … of an episode
+        if compared < 2:
+            raise ValueError(f"episode_length {self.episode_length} with subsample {self.subsample} compares "
+                             f"{compared} step of each episode: GW needs at least 2")
+        if -(-compared // self.gw_coarsen) < 2:
+            raise ValueError(f"gw_coarsen {self.gw_coarsen} leaves one coarse step of the {compared} compared "
+                             "in each episode: GW needs at least 2")
         if not (math.isfinite(self.time_feature) and self.time_feature >= 0):
             raise ValueError(f"time_feature must be finite and >= 0, got {self.time_feature!r}")
         if not math.isfinite(self.external_reward_weight):
