@@ -56,8 +56,12 @@ class TrainConfig:
     sac: sac.SACConfig = sac.SACConfig()
 
     def __post_init__(self):
-        require_positive(self, ("num_envs", "unroll_length", "action_repeat", "num_iterations", "replay_capacity",
-                                "num_eval_envs"))
+        require_positive(self, ("num_envs", "unroll_length", "action_repeat", "updates_per_iteration",
+                                "num_iterations", "replay_capacity", "num_eval_envs"))
+        if self.episode_length is not None and self.episode_length < 1:
+            raise ValueError(f"episode_length must be at least 1, got {self.episode_length}")
+        if self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be at least 0, got {self.warmup_steps}")
         if self.num_envs * self.unroll_length > self.replay_capacity:
             raise ValueError("one iteration's transitions must fit in the replay buffer")
 

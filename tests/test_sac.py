@@ -121,6 +121,8 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys):
     [
         (["--env", "hopper_hop"], "unknown task"),
         (["--num-envs", "0"], "num_envs must be at least 1"),
+        (["--updates-per-iteration", "0"], "updates_per_iteration must be at least 1"),
+        (["--episode-length", "0"], "episode_length must be at least 1"),
         (["--resume"], "no run to resume"),
         (["--demo-out", "."], "cannot write the demo .: it is a directory"),
     ],
