@@ -41,7 +41,7 @@ import jax
 
 import gw_solvers  # (beside this script: the GW benchmark's solver budgets)
 
-from gwil_jax import demos, run, sharding
+from gwil_jax import cli, demos, run, sharding
 from gwil_jax.gwil import GWILConfig, make_gwil
 from gwil_jax.train import sac_updates
 
@@ -108,25 +108,28 @@ def measure_devices(cfg: GWILConfig, demo, seeds: int, devices: int, repeats: in
 
 
 def device_sweep(args, base, demo, device_counts):
-    envs0, seeds0 = int(args.num_envs.split(",")[0]), int(args.seeds.split(",")[0])
-    length, solver = int(args.episode_length.split(",")[0]), args.solver.split(",")[0]
-    rows = []
+    envs0, seeds0, length, solver = args.num_envs[0], args.seeds[0], args.episode_length[0], args.solver[0]
+    points = []
     for scale in ("weak", "strong"):
         for n in device_counts:
             k = n if scale == "weak" else 1
             num_envs = envs0 * k if args.scale_by == "episodes" else envs0
             seeds = seeds0 * k if args.scale_by == "seeds" else seeds0
             cfg = _config(base, num_envs=num_envs, episode_length=length, solver=solver)
-            row = dict(scale=scale, devices=n, num_envs=num_envs, seeds=seeds,
-                       **measure_devices(cfg, demo, seeds, n, args.repeats))
-            first = row if n == device_counts[0] else next(r for r in rows if r["scale"] == scale)
-            # weak: t(1) / t(n); strong: t(1) / (n t(n)), both relative to the first device count.
-            ratio = first["iteration_s"] / row["iteration_s"]
-            row["efficiency"] = ratio if scale == "weak" else ratio * first["devices"] / n
-            rows.append(row)
-            print(f"{scale:6s} devices={n} envs={num_envs} seeds={seeds} ({row['layout']}): "
-                  f"{row['iteration_s']:.3f} s/iteration, {row['env_steps_per_s']:,.0f} env steps/s, "
-                  f"efficiency {100 * row['efficiency']:.0f}%", flush=True)
+            sharding.plan(n, seeds, cfg.num_envs, cfg.num_eval_envs, cfg.sac.batch_size)  # refused before any timing
+            points.append((scale, n, num_envs, seeds, cfg))
+    rows = []
+    for scale, n, num_envs, seeds, cfg in points:
+        row = dict(scale=scale, devices=n, num_envs=num_envs, seeds=seeds,
+                   **measure_devices(cfg, demo, seeds, n, args.repeats))
+        first = row if n == device_counts[0] else next(r for r in rows if r["scale"] == scale)
+        # weak: t(1) / t(n); strong: t(1) / (n t(n)), both relative to the first device count.
+        ratio = first["iteration_s"] / row["iteration_s"]
+        row["efficiency"] = ratio if scale == "weak" else ratio * first["devices"] / n
+        rows.append(row)
+        print(f"{scale:6s} devices={n} envs={num_envs} seeds={seeds} ({row['layout']}): "
+              f"{row['iteration_s']:.3f} s/iteration, {row['env_steps_per_s']:,.0f} env steps/s, "
+              f"efficiency {100 * row['efficiency']:.0f}%", flush=True)
     print("\n| scaling | devices | envs | seeds | layout | s / iteration | env steps/s | efficiency |")
     print("|---|---|---|---|---|---|---|---|")
     for r in rows:
@@ -135,56 +138,72 @@ def device_sweep(args, base, demo, device_counts):
     return rows
 
 
-def main(argv=None):
+def _positive_ints(text: str) -> list:
+    """argparse type: comma-separated integers >= 1, e.g. 64,256."""
+    return [cli.positive_int(v) for v in text.split(",")]
+
+
+def _solvers(text: str) -> list:
+    """argparse type: comma-separated solvers of `gwil_jax.run --solver`."""
+    solvers = text.split(",")
+    if any(v not in ("cg", "entropic") for v in solvers):
+        raise argparse.ArgumentTypeError(f"expected cg and/or entropic, comma-separated, got {text!r}")
+    return solvers
+
+
+def parse(argv):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
     p.add_argument("--preset", default="gpu", choices=sorted(run.PRESETS), help="the base configuration")
-    p.add_argument("--num-envs", default="64,256,1024,4096", help="parallel episodes per seed")
-    p.add_argument("--episode-length", default="1000,250,500")
-    p.add_argument("--seeds", default="1,5")
-    p.add_argument("--solver", default="cg,entropic")
-    p.add_argument("--solver-iters", default="40", help="GW Frank-Wolfe iterations (coarsened solves: 60)")
-    p.add_argument("--gw-coarsen", default="1", help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 "
-                                                     "iterations (the GW bar's settings)")
-    p.add_argument("--gw-starts", default="1", help="gw.solve's starts (the main job's --gw-starts)")
-    p.add_argument("--updates", help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
-    p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--devices", help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
+    p.add_argument("--num-envs", type=_positive_ints, default="64,256,1024,4096", help="parallel episodes per seed")
+    p.add_argument("--episode-length", type=_positive_ints, default="1000,250,500")
+    p.add_argument("--seeds", type=_positive_ints, default="1,5")
+    p.add_argument("--solver", type=_solvers, default="cg,entropic")
+    p.add_argument("--solver-iters", type=_positive_ints, default="40",
+                   help="GW Frank-Wolfe iterations (coarsened solves: 60)")
+    p.add_argument("--gw-coarsen", type=_positive_ints, default="1",
+                   help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 iterations (the GW bar's settings)")
+    p.add_argument("--gw-starts", type=_positive_ints, default="1",
+                   help="gw.solve's starts (the main job's --gw-starts)")
+    p.add_argument("--updates", type=_positive_ints,
+                   help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
+    p.add_argument("--repeats", type=cli.positive_int, default=3)
+    p.add_argument("--devices", type=_positive_ints, help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
     p.add_argument("--scale-by", choices=["episodes", "seeds"], default="episodes",
                    help="what weak scaling multiplies by the device count")
     p.add_argument("--out", default="benchmarks/results/scaling.json")
-    args = p.parse_args(argv)
+    return p.parse_args(argv)
 
+
+def _main(argv=None):
+    args = parse(argv)
+    cli.check_creatable(args.out, "the results")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(demos.shipped(expert_env))
     # The main job's configuration of this pair and preset, so that e.g. `--pair maze_reflected`
     # times the maze's states-only, ramp-measure iteration.
     base = dict(run.preset_config(args.pair, args.preset), expert_env=expert_env, agent_env=agent_env)
-    updates = [int(v) for v in args.updates.split(",")] if args.updates else [base["updates_per_iteration"]]
+    updates = args.updates or [base["updates_per_iteration"]]
     base["updates_per_iteration"] = updates[0]  # the device sweep's too
     device = jax.devices()[0].device_kind
     print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}; {args.pair}, preset {args.preset}")
     if args.devices:
-        rows = device_sweep(args, base, demo, [int(v) for v in args.devices.split(",")])
+        rows = device_sweep(args, base, demo, args.devices)
         _write_json(args.out, dict(device=device, devices_available=len(jax.devices()), pair=args.pair, rows=rows))
         print(f"wrote {args.out}")
         return
-    axes = {"num_envs": [int(v) for v in args.num_envs.split(",")],
-            "episode_length": [int(v) for v in args.episode_length.split(",")],
-            "seeds": [int(v) for v in args.seeds.split(",")],
-            "solver": args.solver.split(","),
-            "solver_iters": [int(v) for v in args.solver_iters.split(",")],
-            "gw_coarsen": [int(v) for v in args.gw_coarsen.split(",")],
-            "gw_starts": [int(v) for v in args.gw_starts.split(",")],
-            "updates_per_iteration": updates}
+    axes = {"num_envs": args.num_envs, "episode_length": args.episode_length, "seeds": args.seeds,
+            "solver": args.solver, "solver_iters": args.solver_iters, "gw_coarsen": args.gw_coarsen,
+            "gw_starts": args.gw_starts, "updates_per_iteration": updates}
     first = {axis: values[0] for axis, values in axes.items()}
-    points = [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]
-    rows = []
-    for point in points:
+    points = []
+    for point in [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]:
         fields = {k: v for k, v in point.items() if k != "seeds"}
         if point["gw_coarsen"] > 1:
             fields.update(COARSE_GW)
-        cfg = _config(base, **fields)
+        points.append((point, _config(base, **fields)))  # every point's config is checked before any timing
+    rows = []
+    for point, cfg in points:
         row = dict(point, solver_iters=cfg.solver_iters, updates=cfg.updates_per_iteration, subsample=cfg.subsample,
                    **measure(cfg, demo, point["seeds"], args.repeats))
         rows.append(row)
@@ -242,6 +261,8 @@ def _plot(rows, axes, first, path):
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
+
+main = cli.main(_main, errors=(ValueError,))
 
 if __name__ == "__main__":
     main()
