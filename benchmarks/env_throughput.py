@@ -22,7 +22,7 @@ import time
 import jax
 
 import envs
-
+from gwil_jax import cli
 
 
 def mjx_steps_per_s(env, batch, steps, repeats, key):
@@ -72,12 +72,12 @@ def dm_control_steps_per_s(name, steps=2000):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default="pendulum_swingup,cartpole_swingup,cheetah_run,walker_walk,point_mass_maze")
-    parser.add_argument("--batches", default="256,1024,4096,16384")
-    parser.add_argument("--steps", type=int, default=100, help="env steps per timed scan")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--batches", type=cli.positive_ints, default="256,1024,4096,16384")
+    parser.add_argument("--steps", type=cli.positive_int, default=100, help="env steps per timed scan")
+    parser.add_argument("--repeats", type=cli.positive_int, default=3)
     parser.add_argument("--settings", choices=["default", "shipped"], default="default")
     parser.add_argument("--dm-control-only", action="store_true")
-    parser.add_argument("--out", default="benchmarks/results/env_throughput.json")
+    parser.add_argument("--out", type=cli.output_file, default="benchmarks/results/env_throughput.json")
     args = parser.parse_args(argv)
     tasks = args.tasks.split(",")
     unknown = sorted(set(tasks) - set(envs.names()))
@@ -92,7 +92,7 @@ def main(argv=None):
         for task in tasks:
             kwargs = {"settings": envs.AS_SHIPPED} if args.settings == "shipped" and task in envs.DM_CONTROL_NAMES else {}
             env = envs.make(task, **kwargs)
-            for batch in [int(b) for b in args.batches.split(",")]:
+            for batch in args.batches:
                 sps = mjx_steps_per_s(env, batch, args.steps, args.repeats, jax.random.PRNGKey(0))
                 base = dmc.get(task)
                 rows.append(dict(task=task, batch=batch, steps_per_s=sps, dm_control_steps_per_s=base,

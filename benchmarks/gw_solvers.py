@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gwil_jax import gw
+from gwil_jax import cli, gw
 
 # Our solver budgets and linear steps: the default, its log-domain and bfloat16-kernel variants,
 # and a cheaper budget that trades GW² for time.
@@ -92,17 +92,16 @@ def pot_cg(Ce, Ca):
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--T", default="250,500,1000", help="episode lengths, comma-separated")
-    parser.add_argument("--B", default="1,16,64,256", help="batch sizes, comma-separated")
-    parser.add_argument("--pot-pairs", type=int, default=3, help="pairs per T solved by POT CG")
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--T", type=cli.positive_ints, default="250,500,1000", help="episode lengths, comma-separated")
+    parser.add_argument("--B", type=cli.positive_ints, default="1,16,64,256", help="batch sizes, comma-separated")
+    parser.add_argument("--pot-pairs", type=cli.positive_int, default=3, help="pairs per T solved by POT CG")
+    parser.add_argument("--repeats", type=cli.positive_int, default=3)
     parser.add_argument("--solvers", default=",".join(OURS), help=f"ours to run, of {', '.join(OURS)}")
     parser.add_argument("--no-ott", action="store_true", help="skip OTT-JAX")
-    parser.add_argument("--ott-epsilon", type=float, default=5e-3)
-    parser.add_argument("--out", default="benchmarks/results/gw_solvers.json")
+    parser.add_argument("--ott-epsilon", type=cli.positive_float, default=5e-3)
+    parser.add_argument("--out", type=cli.output_file, default="benchmarks/results/gw_solvers.json")
     args = parser.parse_args(argv)
-    lengths = [int(t) for t in args.T.split(",")]
-    batches = [int(b) for b in args.B.split(",")]
+    lengths, batches = args.T, args.B
     unknown = set(args.solvers.split(",")) - set(OURS)
     if unknown:
         parser.error(f"unknown solvers {sorted(unknown)}; expected some of {', '.join(OURS)}")

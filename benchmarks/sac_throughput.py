@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 
 import envs
-from gwil_jax import sac, train
+from gwil_jax import cli, sac, train
 
 
 def _shim_device_put_replicated():
@@ -39,11 +39,14 @@ def _shim_device_put_replicated():
     jax.device_put_replicated = device_put_replicated
 
 
+def config(args) -> train.TrainConfig:
+    return train.TrainConfig(env=args.env, num_envs=args.num_envs, unroll_length=1, updates_per_iteration=args.updates,
+                             num_iterations=args.iterations, warmup_steps=0, replay_capacity=args.replay,
+                             sac=sac.SACConfig(batch_size=args.batch))
+
+
 def ours(args):
-    cfg = train.TrainConfig(env=args.env, num_envs=args.num_envs, unroll_length=1, updates_per_iteration=args.updates,
-                            num_iterations=args.iterations, warmup_steps=0, replay_capacity=args.replay,
-                            sac=sac.SACConfig(batch_size=args.batch))
-    trainer = train.make_trainer(cfg)
+    trainer = train.make_trainer(config(args))
     iteration = jax.jit(trainer.iteration, donate_argnums=0)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     for _ in range(2):  # compile, and fill enough of the buffer to sample from
@@ -86,13 +89,17 @@ def brax_sac(args, epochs: int = 3):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="cartpole_swingup", choices=envs.names())
-    p.add_argument("--num-envs", type=int, default=256)
-    p.add_argument("--updates", type=int, default=32, help="gradient steps per env step of all envs")
-    p.add_argument("--batch", type=int, default=1024)
-    p.add_argument("--iterations", type=int, default=200)
-    p.add_argument("--replay", type=int, default=1_000_000)
-    p.add_argument("--out", default="benchmarks/results/sac_throughput.json")
+    p.add_argument("--num-envs", type=cli.positive_int, default=256)
+    p.add_argument("--updates", type=cli.positive_int, default=32, help="gradient steps per env step of all envs")
+    p.add_argument("--batch", type=cli.positive_int, default=1024)
+    p.add_argument("--iterations", type=cli.positive_int, default=200)
+    p.add_argument("--replay", type=cli.positive_int, default=1_000_000)
+    p.add_argument("--out", type=cli.output_file, default="benchmarks/results/sac_throughput.json")
     args = p.parse_args(argv)
+    try:
+        config(args)  # before either trainer runs
+    except ValueError as e:
+        p.error(str(e))
     device = jax.devices()[0].device_kind
     print(f"device: {device}; {args.env}, {args.num_envs} envs, batch {args.batch}, {args.updates} updates/step",
           flush=True)

@@ -138,11 +138,6 @@ def device_sweep(args, base, demo, device_counts):
     return rows
 
 
-def _positive_ints(text: str) -> list:
-    """argparse type: comma-separated integers >= 1, e.g. 64,256."""
-    return [cli.positive_int(v) for v in text.split(",")]
-
-
 def _solvers(text: str) -> list:
     """argparse type: comma-separated solvers of `gwil_jax.run --solver`."""
     solvers = text.split(",")
@@ -155,29 +150,29 @@ def parse(argv):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
     p.add_argument("--preset", default="gpu", choices=sorted(run.PRESETS), help="the base configuration")
-    p.add_argument("--num-envs", type=_positive_ints, default="64,256,1024,4096", help="parallel episodes per seed")
-    p.add_argument("--episode-length", type=_positive_ints, default="1000,250,500")
-    p.add_argument("--seeds", type=_positive_ints, default="1,5")
+    p.add_argument("--num-envs", type=cli.positive_ints, default="64,256,1024,4096", help="parallel episodes per seed")
+    p.add_argument("--episode-length", type=cli.positive_ints, default="1000,250,500")
+    p.add_argument("--seeds", type=cli.positive_ints, default="1,5")
     p.add_argument("--solver", type=_solvers, default="cg,entropic")
-    p.add_argument("--solver-iters", type=_positive_ints, default="40",
+    p.add_argument("--solver-iters", type=cli.positive_ints, default="40",
                    help="GW Frank-Wolfe iterations (coarsened solves: 60)")
-    p.add_argument("--gw-coarsen", type=_positive_ints, default="1",
+    p.add_argument("--gw-coarsen", type=cli.positive_ints, default="1",
                    help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 iterations (the GW bar's settings)")
-    p.add_argument("--gw-starts", type=_positive_ints, default="1",
+    p.add_argument("--gw-starts", type=cli.positive_ints, default="1",
                    help="gw.solve's starts (the main job's --gw-starts)")
-    p.add_argument("--updates", type=_positive_ints,
+    p.add_argument("--updates", type=cli.positive_ints,
                    help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
     p.add_argument("--repeats", type=cli.positive_int, default=3)
-    p.add_argument("--devices", type=_positive_ints, help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
+    p.add_argument("--devices", type=cli.positive_ints,
+                   help="device counts, e.g. 1,2,4,8: a device-scaling sweep instead")
     p.add_argument("--scale-by", choices=["episodes", "seeds"], default="episodes",
                    help="what weak scaling multiplies by the device count")
-    p.add_argument("--out", default="benchmarks/results/scaling.json")
+    p.add_argument("--out", type=cli.output_file, default="benchmarks/results/scaling.json")
     return p.parse_args(argv)
 
 
 def _main(argv=None):
     args = parse(argv)
-    cli.check_creatable(args.out, "the results")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(demos.shipped(expert_env))
     # The main job's configuration of this pair and preset, so that e.g. `--pair maze_reflected`

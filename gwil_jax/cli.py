@@ -114,6 +114,21 @@ def positive_float(text: str) -> float:
     return value
 
 
+def positive_ints(text: str) -> list:
+    """argparse type: comma-separated integers >= 1, e.g. 64,256 (a benchmark's axis)."""
+    return [positive_int(v) for v in text.split(",")]
+
+
+def output_file(text: str) -> str:
+    """argparse type: a file to write results to, checked by `check_creatable` when the flags are
+    read rather than after the work."""
+    try:
+        check_creatable(text, "the output")
+    except UsageError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return text
+
+
 def sac_overrides(args) -> dict:
     """The `sac.SACConfig` fields that `add_sac_flags`' flags set; ValueError for a bad --hidden or --lr."""
     out = {}

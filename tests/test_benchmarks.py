@@ -4,6 +4,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 BENCHMARKS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks")
 
 
@@ -17,3 +19,12 @@ def test_scaling_checks_every_point_before_timing_the_first(tmp_path):
     assert done.stderr.strip().splitlines() == [
         "error: episode_length 1 with subsample 10 compares 1 step of each episode: GW needs at least 2"]
     assert not out.exists() and os.listdir(tmp_path) == []
+
+
+@pytest.mark.parametrize("script", ["scaling.py", "env_throughput.py", "gw_solvers.py", "sac_throughput.py"])
+def test_results_that_cannot_be_written_are_refused_when_the_flags_are_read(script, tmp_path):
+    done = subprocess.run([sys.executable, os.path.join(BENCHMARKS, script), "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stdout == ""
+    assert done.stderr.strip().splitlines()[-1] == (
+        f"{script}: error: argument --out: cannot write the output {tmp_path}: it is a directory")
