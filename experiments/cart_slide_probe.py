@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from gw_alignment import as_episode  # noqa: E402
 
-from gwil_jax import demos, policy  # noqa: E402
+from gwil_jax import cli, demos, policy  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import GWILConfig, make_gwil  # noqa: E402
 
@@ -38,7 +38,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", required=True, help="a pendulum_cartpole gwil_jax.run directory")
     p.add_argument("--stretch", default="0.5,1,1.5,2,3", help="factors k for the cart's position and velocity")
-    p.add_argument("--out", default=os.path.join("experiments", "results", "cart_slide_probe.json"))
+    p.add_argument("--out", type=cli.output_file,
+                   default=os.path.join("experiments", "results", "cart_slide_probe.json"))
     args = p.parse_args(argv)
     demo = demos.load(demos.shipped("pendulum_swingup"))
     expert = demos.load(demos.shipped("cartpole_swingup"))

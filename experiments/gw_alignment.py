@@ -162,7 +162,7 @@ def main(argv=None):
                    "e.g. 2,3 (default: all)")
     p.add_argument("--coupled-dims", type=cli.index_tuple, help="E,A: also report the correlation between the "
                    "demo's observation dimension E and the agent's dimension A as the coupling matches them")
-    p.add_argument("--out")
+    p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
     if args.coupled_dims is not None and len(args.coupled_dims) != 2:
         p.error(f"--coupled-dims takes two dimensions, E,A; got {len(args.coupled_dims)}")

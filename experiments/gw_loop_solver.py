@@ -37,7 +37,7 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "benchmarks"))
 
-from gwil_jax import demos, run  # noqa: E402
+from gwil_jax import cli, demos, run  # noqa: E402
 from gwil_jax.gwil import GWILConfig, agent_side, expert_side, make_gwil  # noqa: E402
 
 import gw_alignment  # noqa: E402  (its candidate trajectories: expert demo, policies)
@@ -105,7 +105,7 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--variants", default=",".join(VARIANTS), help=f"of: {', '.join(VARIANTS)}")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out")
+    p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
     unknown = [v for v in args.variants.split(",") if v not in VARIANTS]
     if unknown:

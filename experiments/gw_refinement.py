@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "benchmarks"))
 import gw_solvers  # noqa: E402  (the benchmark's pairs and POT call)
 
-from gwil_jax import gw  # noqa: E402
+from gwil_jax import cli, gw  # noqa: E402
 
 COARSE = gw_solvers.OURS["cg-coarse8"]
 
@@ -70,7 +70,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pairs", type=int, default=3)
     p.add_argument("--steps", type=int, default=3, help="Frank-Wolfe steps with the exact linear step")
-    p.add_argument("--out", default="experiments/results/gw_refinement.json")
+    p.add_argument("--out", type=cli.output_file, default="experiments/results/gw_refinement.json")
     args = p.parse_args(argv)
     if args.pairs < 1 or args.steps < 1:
         p.error("--pairs and --steps must be at least 1")

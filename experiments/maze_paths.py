@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import envs  # noqa: E402
 from envs import maze  # noqa: E402
-from gwil_jax import demos, policy  # noqa: E402
+from gwil_jax import cli, demos, policy  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 
 TASK = "point_mass_maze_reflected"
@@ -47,7 +47,7 @@ def path_summary(task: maze.PointMassMaze, positions: np.ndarray, reached: bool)
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
-    p.add_argument("--out", default=os.path.join("experiments", "results", "maze_paths.json"))
+    p.add_argument("--out", type=cli.output_file, default=os.path.join("experiments", "results", "maze_paths.json"))
     args = p.parse_args(argv)
     task = envs.make(TASK)
     d = demos.load(demos.shipped(TASK))

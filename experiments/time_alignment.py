@@ -68,7 +68,7 @@ def main(argv=None):
     p.add_argument("--distance-scale", choices=["own", "expert"], default="own",
                    help="divide each trajectory's distances by its own max (the paper) or by the demo's")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out")
+    p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
     try:
         alphas = [float(a) for a in args.alphas.split(",")]

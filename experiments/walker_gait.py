@@ -26,7 +26,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from gwil_jax import demos, policy  # noqa: E402
+from gwil_jax import cli, demos, policy  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 
 # Indices into walker_walk's observation. The torso's xx orientation is the cosine of its pitch
@@ -48,7 +48,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="the episode's start")
-    p.add_argument("--out", default=os.path.join("experiments", "results", "walker_gait.json"))
+    p.add_argument("--out", type=cli.output_file, default=os.path.join("experiments", "results", "walker_gait.json"))
     args = p.parse_args(argv)
     d = demos.load(demos.shipped("walker_walk"))
     rows = {"walker expert demo": gait(d.obs, float(d.reward.sum()))}
