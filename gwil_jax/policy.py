@@ -4,8 +4,9 @@
     action = act(obs)                                           # (d_obs,) or (n, d_obs) → [-1, 1]
     action = act(obs, step=t)                                   # a run with --observe-time: t of the episode
 
-`gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json`;
-`gwil_jax.train_expert` writes its one actor the same way, so an expert's run loads too.
+`gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json` at each
+checkpoint and at its end; `gwil_jax.train_expert` writes its one actor the same way, so an
+expert's run loads too, and so does a run killed after its first checkpoint.
 """
 
 from __future__ import annotations
@@ -43,9 +44,11 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     `--observe-time`, its episode length T, and the function then needs `step`, the index of
     the episode's step (it sees obs and step / T); None otherwise (`step` is ignored)."""
     config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
-    for path in (config_path, policy_path):
-        if not os.path.isfile(path):
-            raise FileNotFoundError(f"{path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
+    if not os.path.isfile(config_path):
+        raise FileNotFoundError(f"{config_path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
+    if not os.path.isfile(policy_path):
+        raise FileNotFoundError(f"{policy_path} not found: the run writes it at each checkpoint and at its end, "
+                                "and this one has reached neither (--resume it)")
     with open(config_path) as f:
         cfg = json.load(f)
     expert = "seeds" not in cfg  # train_expert's TrainConfig: one unstacked actor

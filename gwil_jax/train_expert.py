@@ -137,6 +137,7 @@ def run(args) -> dict:
             log.write(json.dumps(row) + "\n"), log.flush()
             cli.report(bar, done, row["seconds"], ret=f"{scores['eval/return']:.1f}", steps=str(int(state.env_steps)))
         if done % args.checkpoint_every == 0:
+            policy.save(run_dir, state.agent.actor)  # as the main job does: a killed run's policy loads
             checkpoint.save(mgr, done, state)
         if args.minutes is not None and time.time() - t_run > 60 * args.minutes:
             break

@@ -435,6 +435,10 @@ def test_a_command_prints_only_its_own_output(tmp_path):
     assert out.returncode == 2 and out.stdout == ""
     assert out.stderr.strip().splitlines() == [f"error: {tmp_path / 'no-run' / 'config.json'} not found: "
                                                f"is {tmp_path / 'no-run'} a gwil_jax.run or train_expert directory?"]
+    (tmp_path / "unfinished").mkdir()
+    (tmp_path / "unfinished" / "config.json").write_text("{}")
+    with pytest.raises(FileNotFoundError, match="the run writes it at each checkpoint and at its end"):
+        policy.load(str(tmp_path / "unfinished"))
 
 
 def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tmp_path, monkeypatch):
