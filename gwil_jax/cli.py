@@ -8,6 +8,7 @@ import itertools
 import json
 import math
 import os
+import signal
 import sys
 from typing import Callable, Optional
 
@@ -193,6 +194,31 @@ def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) 
     its evaluation) expected to take `next_pass_s`: `--minutes` bounds the whole run, so the run ends
     on the last pass that fits, not on the first one past the budget. No budget: never."""
     return minutes is not None and elapsed_s + next_pass_s > 60.0 * minutes
+
+
+class StopRequest:
+    """Within `with StopRequest() as stop:` the first Ctrl-C (SIGINT) only sets `stop.requested`,
+    so that a training loop can end after the iteration in flight, with a checkpoint, as a
+    `--minutes` budget ends it; a second Ctrl-C interrupts at once, as usual. Off the main thread,
+    where Python cannot catch signals, Ctrl-C is left as it is."""
+
+    def __enter__(self) -> "StopRequest":
+        self.requested = False
+        try:
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        except ValueError:  # not the main thread
+            self._previous = None
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        self.requested = True
+        signal.signal(signal.SIGINT, self._previous)
+        print("\nCtrl-C: stopping after this iteration, with a checkpoint (--resume continues); "
+              "Ctrl-C again stops at once", file=sys.stderr)
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
 
 
 def report(bar, done: int, seconds: float, line: bool = True, **metrics: str) -> None:

@@ -276,42 +276,45 @@ def run(args) -> dict:
         first_eval = pool.submit(evaluate, state, eval_keys(1))  # `state` bound now: the loop rebinds it
         pool.shutdown(wait=False)  # the thread ends with this one evaluation
     eval_seconds = 0.0
-    for i in bar:
-        t_iter = time.time()
-        state, metrics = iteration(state)
-        metrics = jax.device_get(metrics)
-        done = i + 1
-        row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
-               "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
-               **{k: float(np.mean(v)) for k, v in metrics.items()}}
-        out_of_time = cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds, args.minutes)
-        if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
-            t_eval = time.time()
-            if done == 1 and first_eval is not None:
-                ev = jax.device_get(first_eval.result())
-            else:
-                ev = jax.device_get(evaluate(state, eval_keys(done)))
-            eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
-            row.update({k: float(np.mean(v)) for k, v in ev.items()})
-            row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
-            row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
-            row["eval/gw2_per_seed"] = [float(x) for x in ev["eval/gw2"]]
-            if "eval/speed" in ev:
-                row["eval/speed_per_seed"] = [float(x) for x in ev["eval/speed"]]
-        rows.append(row)
-        log.write(json.dumps(row) + "\n"), log.flush()
-        if writer is not None:
-            for k, v in row.items():
-                if isinstance(v, float):
-                    writer.add_scalar(k, v, row["env_steps"])
-        cli.report(bar, done, row["seconds"], line="eval/true_return" in row, gw2=f"{row['gw2']:.4f}",
-                   true=f"{row.get('eval/true_return', float('nan')):.1f}",
-                   sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
-        if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
-            policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
-            checkpoint.save(mgr, done, state)
-        if out_of_time:
-            break
+    with cli.StopRequest() as stop:
+        for i in bar:
+            t_iter = time.time()
+            state, metrics = iteration(state)
+            metrics = jax.device_get(metrics)
+            done = i + 1
+            row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
+                   "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
+                   **{k: float(np.mean(v)) for k, v in metrics.items()}}
+            # Ctrl-C ends the run as a spent budget does: this iteration is evaluated and saved.
+            out_of_time = stop.requested or cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds,
+                                                            args.minutes)
+            if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
+                t_eval = time.time()
+                if done == 1 and first_eval is not None:
+                    ev = jax.device_get(first_eval.result())
+                else:
+                    ev = jax.device_get(evaluate(state, eval_keys(done)))
+                eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
+                row.update({k: float(np.mean(v)) for k, v in ev.items()})
+                row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
+                row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
+                row["eval/gw2_per_seed"] = [float(x) for x in ev["eval/gw2"]]
+                if "eval/speed" in ev:
+                    row["eval/speed_per_seed"] = [float(x) for x in ev["eval/speed"]]
+            rows.append(row)
+            log.write(json.dumps(row) + "\n"), log.flush()
+            if writer is not None:
+                for k, v in row.items():
+                    if isinstance(v, float):
+                        writer.add_scalar(k, v, row["env_steps"])
+            cli.report(bar, done, row["seconds"], line="eval/true_return" in row, gw2=f"{row['gw2']:.4f}",
+                       true=f"{row.get('eval/true_return', float('nan')):.1f}",
+                       sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
+            if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
+                policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
+                checkpoint.save(mgr, done, state)
+            if out_of_time:
+                break
     bar.close()
     log.close()
     if writer is not None:
@@ -326,7 +329,7 @@ def run(args) -> dict:
     evals = [r for r in rows if "eval/gw2" in r]
     # The imitation objective alone picks a seed (the true return is never looked at).
     best = int(np.argmin(evals[-1]["eval/gw2_per_seed"])) if evals and "eval/gw2_per_seed" in evals[-1] else 0
-    if rows and not args.no_video:
+    if rows and not args.no_video and not stop.requested:
         _video(run_dir, cfg, demo_path, seed=best)
     summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
                "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
@@ -336,8 +339,11 @@ def run(args) -> dict:
                **({"last_speed_per_seed": evals[-1]["eval/speed_per_seed"]}
                   if evals and "eval/speed_per_seed" in evals[-1] else {}),
                "seconds": rows[-1]["seconds"] if rows else 0.0,
-               "device_layout": layout.layout, "devices": 1 if layout.mesh is None else layout.mesh.size}
+               "device_layout": layout.layout, "devices": 1 if layout.mesh is None else layout.mesh.size,
+               "interrupted": stop.requested}
     print(json.dumps(summary))
+    if stop.requested:
+        sys.exit(130)  # a shell's status for a command ended by Ctrl-C
     return summary
 
 

@@ -127,20 +127,22 @@ def run(args) -> dict:
     t_run = time.time()
     bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,
                desc=args.env, file=sys.stderr, disable=None)
-    for i in bar:
-        state, metrics = iteration(state)
-        done = i + 1
-        if done % args.eval_every == 0 or done == cfg.num_iterations:
-            scores = {k: float(v) for k, v in evaluate(state, jax.random.fold_in(eval_key, done)).items()}
-            row = {"iteration": done, "env_steps": int(state.env_steps), "seconds": time.time() - t0,
-                   **scores, **{k: float(v) for k, v in metrics.items()}}
-            log.write(json.dumps(row) + "\n"), log.flush()
-            cli.report(bar, done, row["seconds"], ret=f"{scores['eval/return']:.1f}", steps=str(int(state.env_steps)))
-        if done % args.checkpoint_every == 0:
-            policy.save(run_dir, state.agent.actor)  # as the main job does: a killed run's policy loads
-            checkpoint.save(mgr, done, state)
-        if args.minutes is not None and time.time() - t_run > 60 * args.minutes:
-            break
+    with cli.StopRequest() as stop:  # Ctrl-C ends the run as a spent budget does
+        for i in bar:
+            state, metrics = iteration(state)
+            done = i + 1
+            if done % args.eval_every == 0 or done == cfg.num_iterations:
+                scores = {k: float(v) for k, v in evaluate(state, jax.random.fold_in(eval_key, done)).items()}
+                row = {"iteration": done, "env_steps": int(state.env_steps), "seconds": time.time() - t0,
+                       **scores, **{k: float(v) for k, v in metrics.items()}}
+                log.write(json.dumps(row) + "\n"), log.flush()
+                cli.report(bar, done, row["seconds"], ret=f"{scores['eval/return']:.1f}",
+                           steps=str(int(state.env_steps)))
+            if done % args.checkpoint_every == 0:
+                policy.save(run_dir, state.agent.actor)  # as the main job does: a killed run's policy loads
+                checkpoint.save(mgr, done, state)
+            if stop.requested or args.minutes is not None and time.time() - t_run > 60 * args.minutes:
+                break
     bar.close()
     checkpoint.save(mgr, int(state.iteration), state)
     policy.save(run_dir, state.agent.actor)  # the expert's actor alone, to re-record a demo from
@@ -149,8 +151,9 @@ def run(args) -> dict:
         scores = {k: float(v) for k, v in evaluate(state, eval_key).items()}
     summary = {"env": args.env, "eval_return": scores["eval/return"], "eval_terminated": scores["eval/terminated"],
                "iterations": int(state.iteration),
-               "env_steps": int(state.env_steps), "train_seconds": wall, "run_dir": run_dir}
-    if demo_out is not None:
+               "env_steps": int(state.env_steps), "train_seconds": wall, "run_dir": run_dir,
+               "interrupted": stop.requested}
+    if demo_out is not None and not stop.requested:  # no demo from an expert stopped by hand
         ep = jax.device_get(record(state, jax.random.PRNGKey(args.seed + 20_000)))
         n = int(ep["valid"].sum())
         meta = {"env": args.env, "return": float(ep["reward"][:n].sum()), "seed": args.seed,
@@ -160,6 +163,8 @@ def run(args) -> dict:
         demos.save(demo_out, demos.Demo(ep["obs"][:n], ep["action"][:n], ep["reward"][:n], meta))
         summary.update(demo=demo_out, demo_return=meta["return"], demo_steps=n)
     print(json.dumps(summary))
+    if stop.requested:
+        sys.exit(130)  # a shell's status for a command ended by Ctrl-C
     return summary
 
 

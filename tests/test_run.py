@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -13,7 +14,7 @@ import numpy as np
 import pytest
 
 import envs
-from gwil_jax import cli, demos, evaluate, policy, run, train_expert, video
+from gwil_jax import checkpoint, cli, demos, evaluate, policy, run, train_expert, video
 from gwil_jax.gwil import GWILConfig
 
 PENDULUM_DEMO = demos.shipped("pendulum_swingup")
@@ -37,7 +38,7 @@ def tiny(demo_path, run_dir, *extra):
             "--eval-every", "2", "--checkpoint-every", "2", "--seeds", "2", "--run-dir", str(run_dir), *extra]
 
 
-def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
+def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, monkeypatch):
     run_dir = tmp_path / "run"
     summary = run.main(tiny(demo_path, run_dir, "--iterations", "2"))
     assert summary["iterations"] == 2 and summary["env_steps"] == 2 * 2 * 4 * 60
@@ -106,12 +107,33 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys):
     assert summary["iterations"] == 3 and json.load(open(run_dir / "config.json"))["num_iterations"] == 3
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert [r["iteration"] for r in rows] == [1, 2, 3] and summary["seconds"] < 1e5
+    # Ctrl-C (raised here after iteration 4's report) ends the run after the iteration in flight,
+    # evaluated and saved as a spent --minutes budget leaves it, with no video and status 130.
+    report = cli.report
+
+    def report_then_ctrl_c(bar, done, *args, **kwargs):
+        report(bar, done, *args, **kwargs)
+        if done == 4:
+            signal.raise_signal(signal.SIGINT)
+
+    monkeypatch.setattr(cli, "report", report_then_ctrl_c)
+    with pytest.raises(SystemExit) as e:
+        run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume"))
+    monkeypatch.setattr(cli, "report", report)
+    captured = capsys.readouterr()
+    assert e.value.code == 130 and "Ctrl-C: stopping after this iteration" in captured.err
+    assert "no video" not in captured.err and "video:" not in captured.err
+    stopped = json.loads(captured.out.strip().splitlines()[-1])
+    assert stopped["interrupted"] and stopped["iterations"] == 5
+    rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
+    assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5] and "eval/gw2" in rows[-1]
+    assert checkpoint.manager(str(run_dir / "checkpoints")).latest_step() == 5
     with open(run_dir / "metrics.jsonl", "a") as f:  # damage other than a cut-off last line is refused
         f.write("not json\n" + json.dumps({"iteration": 4, "seconds": 1.0}) + "\n")
     with pytest.raises(SystemExit):
-        run.main(tiny(demo_path, run_dir, "--iterations", "4", "--resume", "--no-video"))
+        run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume", "--no-video"))
     assert capsys.readouterr().err.strip().endswith("metrics.jsonl is not a log row")
-    assert json.load(open(run_dir / "config.json"))["num_iterations"] == 3
+    assert json.load(open(run_dir / "config.json"))["num_iterations"] == 8
     with pytest.raises(SystemExit):
         run.main(tiny(demo_path, run_dir, "--iterations", "3", "--num-envs", "2", "--resume"))
     assert "another config" in capsys.readouterr().err
@@ -409,6 +431,20 @@ def test_minutes_budget_stops_on_the_last_pass_that_fits():
     assert cli.out_of_time(500.0, 11.0, minutes=8.3)  # the next pass would end at 511 s > 498 s
     assert not cli.out_of_time(1e9, 1e9, minutes=None)
     assert cli.out_of_time(0.0, 0.1, minutes=0)
+
+
+def test_a_first_ctrl_c_asks_to_stop_and_a_second_interrupts(capsys):
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)  # whatever the test runner set
+    try:
+        with cli.StopRequest() as stop:
+            assert not stop.requested
+            signal.raise_signal(signal.SIGINT)
+            assert stop.requested and "Ctrl-C again stops at once" in capsys.readouterr().err
+            with pytest.raises(KeyboardInterrupt):
+                signal.raise_signal(signal.SIGINT)
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, before)
 
 
 def test_creatable_paths_are_checked_and_nothing_is_made(tmp_path):
