@@ -5,7 +5,10 @@ inherit it from the controller, which sets it before they start, and share it.""
 
 import os
 import shutil
+import signal
 import tempfile
+
+import pytest
 
 # Compiling, not running, is most of the suite's time on a CPU: with LLVM's optimisations off
 # (jax's own flag) the suite took 514 s instead of 697 s, run back to back on one clean clone on
@@ -23,3 +26,23 @@ else:
 def pytest_sessionfinish(session, exitstatus):
     if _SESSION_CACHE is not None:
         shutil.rmtree(_SESSION_CACHE, ignore_errors=True)
+
+
+@pytest.fixture
+def ctrl_c_after_iteration(monkeypatch):
+    """`ctrl_c_after_iteration(n)`: a Ctrl-C (SIGINT) arrives as a run reports iteration n's line
+    (`cli.report`, called on evaluated iterations), so it is asked to stop during that iteration;
+    `ctrl_c_after_iteration(None)`: no more."""
+    from gwil_jax import cli
+
+    report = cli.report
+
+    def arm(iteration) -> None:
+        def report_then_ctrl_c(bar, done, *args, **kwargs):
+            report(bar, done, *args, **kwargs)
+            if done == iteration:
+                signal.raise_signal(signal.SIGINT)
+
+        monkeypatch.setattr(cli, "report", report_then_ctrl_c)
+
+    return arm

@@ -38,7 +38,7 @@ def tiny(demo_path, run_dir, *extra):
             "--eval-every", "2", "--checkpoint-every", "2", "--seeds", "2", "--run-dir", str(run_dir), *extra]
 
 
-def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, monkeypatch):
+def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_after_iteration):
     run_dir = tmp_path / "run"
     summary = run.main(tiny(demo_path, run_dir, "--iterations", "2"))
     assert summary["iterations"] == 2 and summary["env_steps"] == 2 * 2 * 4 * 60
@@ -109,17 +109,10 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, monkeypatch
     assert [r["iteration"] for r in rows] == [1, 2, 3] and summary["seconds"] < 1e5
     # Ctrl-C (raised here after iteration 4's report) ends the run after the iteration in flight,
     # evaluated and saved as a spent --minutes budget leaves it, with no video and status 130.
-    report = cli.report
-
-    def report_then_ctrl_c(bar, done, *args, **kwargs):
-        report(bar, done, *args, **kwargs)
-        if done == 4:
-            signal.raise_signal(signal.SIGINT)
-
-    monkeypatch.setattr(cli, "report", report_then_ctrl_c)
+    ctrl_c_after_iteration(4)
     with pytest.raises(SystemExit) as e:
         run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume"))
-    monkeypatch.setattr(cli, "report", report)
+    ctrl_c_after_iteration(None)
     captured = capsys.readouterr()
     assert e.value.code == 130 and "Ctrl-C: stopping after this iteration" in captured.err
     assert "no video" not in captured.err and "video:" not in captured.err

@@ -2,14 +2,13 @@
 
 import json
 import os
-import signal
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from gwil_jax import checkpoint, cli, demos, policy, replay, sac, train_expert
+from gwil_jax import checkpoint, demos, policy, replay, sac, train_expert
 
 TINY = ["--env", "pendulum_swingup", "--preset", "cpu", "--iterations", "4", "--num-envs", "4",
         "--episode-length", "20", "--eval-every", "2", "--seed", "3"]
@@ -78,7 +77,7 @@ def _final_actor(run_dir, cfg):
     return checkpoint.restore_latest(checkpoint.manager(os.path.join(run_dir, "checkpoints")), like)
 
 
-def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, monkeypatch):
+def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, ctrl_c_after_iteration):
     whole, parts, demo = str(tmp_path / "whole"), str(tmp_path / "parts"), str(tmp_path / "demo.npz")
     summary = train_expert.main(TINY + ["--run-dir", whole, "--demo-out", demo])
     err = capsys.readouterr().err  # no terminal under pytest: a progress line per evaluation
@@ -118,14 +117,7 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, monkeyp
 
     # Ctrl-C (raised here after iteration 2's report) ends the run after that iteration, saved,
     # with no demo (a half-trained expert's must not replace one) and a shell's status 130.
-    report = cli.report
-
-    def report_then_ctrl_c(bar, done, *args, **kwargs):
-        report(bar, done, *args, **kwargs)
-        if done == 2:
-            signal.raise_signal(signal.SIGINT)
-
-    monkeypatch.setattr(cli, "report", report_then_ctrl_c)
+    ctrl_c_after_iteration(2)
     stopped = str(tmp_path / "stopped")
     with pytest.raises(SystemExit) as exit_info:
         train_expert.main(TINY + ["--run-dir", stopped, "--demo-out", str(tmp_path / "half.npz")])
