@@ -25,7 +25,7 @@ count) and at fixed global work (strong), with the efficiencies t(1)/t(n) and t(
     python benchmarks/scaling.py --devices 1,2,4,8 --scale-by episodes
 
 Prints a table, writes JSON (default benchmarks/results/scaling.json) and a PNG beside it.
-Time to a true-return threshold comes from training runs (`gwil_jax.run` logs), not from here.
+Time to a true-return threshold comes from training runs' logs: `benchmarks/time_to_threshold.py`.
 """
 
 from __future__ import annotations
