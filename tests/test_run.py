@@ -169,6 +169,9 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
                   "--run-dir", str(tmp_path / "fresh")])
     err = capsys.readouterr().err.strip()
     assert "dims" in err and len(err.splitlines()) == 1
+    with pytest.raises(SystemExit):  # the default run directory is a new one: nothing to resume there
+        run.main(["--pair", "pendulum_cartpole", "--demo", demo_path, "--resume"])
+    assert capsys.readouterr().err.strip() == "error: --resume continues the run in --run-dir DIR: pass it"
     assert not os.path.exists(tmp_path / "fresh")
     existing = tmp_path / "exists"
     existing.mkdir()

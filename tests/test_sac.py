@@ -145,6 +145,13 @@ def test_expert_cli_bad_input_is_one_line(tmp_path, capsys, extra, message):
     assert message in err and len(err.splitlines()) == 1
 
 
+def test_expert_resume_needs_the_run_dir(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        train_expert.main(TINY + ["--resume"])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.strip() == "error: --resume continues the run in --run-dir DIR: pass it"
+
+
 def test_existing_run_dir_without_resume_is_refused_and_untouched(tmp_path, capsys):
     run_dir = tmp_path / "r"
     run_dir.mkdir()
