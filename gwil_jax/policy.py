@@ -49,18 +49,22 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     if not os.path.isfile(policy_path):
         raise FileNotFoundError(f"{policy_path} not found: the run writes it at each checkpoint and at its end, "
                                 "and this one has reached neither (--resume it)")
-    with open(config_path) as f:
-        cfg = json.load(f)
-    expert = "seeds" not in cfg  # train_expert's TrainConfig: one unstacked actor
-    seeds = 1 if expert else cfg["seeds"]
+    try:
+        with open(config_path) as f:
+            cfg = json.load(f)
+        expert = "seeds" not in cfg  # train_expert's TrainConfig: one unstacked actor
+        seeds = 1 if expert else int(cfg["seeds"])
+        env_name = cfg["env"] if expert else cfg["agent_env"]
+        horizon = cfg["episode_length"] if cfg.get("observe_time") else None
+        hidden = tuple(cfg["sac"]["hidden"])
+    except (ValueError, KeyError, TypeError, AttributeError) as e:  # not JSON, or not a run's config
+        raise ValueError(f"{config_path} is not the config of a gwil_jax.run or train_expert run "
+                         f"({type(e).__name__}: {e})") from None
     if not 0 <= seed < seeds:
         raise ValueError(f"seed {seed} out of range: the run trained {seeds} seed(s)")
-    env_name = cfg["env"] if expert else cfg["agent_env"]
     env = envs.make(env_name, **dict(cfg.get("env_kwargs", [])))
-    horizon = cfg["episode_length"] if cfg.get("observe_time") else None
     obs_size = env.observation_size  # a property that traces the task's reset: read it once
-    agent = sac.make_sac(obs_size + (horizon is not None), env.action_size,
-                         sac.SACConfig(hidden=tuple(cfg["sac"]["hidden"])))
+    agent = sac.make_sac(obs_size + (horizon is not None), env.action_size, sac.SACConfig(hidden=hidden))
     keys = jax.random.split(jax.random.PRNGKey(0), seeds)
 
     def actor_of(key):
@@ -69,7 +73,10 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     # Shapes only: the stored arrays replace every leaf.
     template = jax.eval_shape(lambda: actor_of(keys[0]) if expert else jax.vmap(actor_of)(keys))
     with open(policy_path, "rb") as f:
-        params = flax.serialization.from_bytes(template, f.read())
+        try:
+            params = flax.serialization.from_bytes(template, f.read())
+        except Exception as e:  # msgpack's or flax's error: a damaged file, or another run's
+            raise ValueError(f"{policy_path} does not hold this run's policy ({type(e).__name__}: {e})") from None
     if not expert:
         params = jax.tree.map(lambda x: x[seed], params)
     act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))

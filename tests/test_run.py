@@ -471,6 +471,13 @@ def test_a_command_prints_only_its_own_output(tmp_path):
     (tmp_path / "unfinished" / "config.json").write_text("{}")
     with pytest.raises(FileNotFoundError, match="the run writes it at each checkpoint and at its end"):
         policy.load(str(tmp_path / "unfinished"))
+    (tmp_path / "unfinished" / "policy.msgpack").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match=r"config.json is not the config of a gwil_jax.run .*KeyError: 'env'"):
+        policy.load(str(tmp_path / "unfinished"))
+    (tmp_path / "unfinished" / "config.json").write_text(json.dumps({"env": "pendulum_swingup",
+                                                                     "sac": {"hidden": [8]}}))
+    with pytest.raises(ValueError, match="policy.msgpack does not hold this run's policy"):
+        policy.load(str(tmp_path / "unfinished"))
 
 
 def test_compile_cache_goes_under_the_user_cache_unless_jax_is_told_otherwise(tmp_path, monkeypatch):
