@@ -23,16 +23,19 @@ LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 
 def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
-    """A new run needs a new directory that can be created; `--resume` needs one started with the same config, up
-    to `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a last one cut
-    off by a kill. A field that the stored config lacks (written before the field existed)
-    counts as its value in `defaults`."""
+    """A new run needs a new directory that can be created; `--resume` needs one started with the
+    same config, up to `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a
+    last one cut off by a kill. A field that the stored config lacks (written before the field
+    existed) counts as its value in `defaults`."""
     config_path = os.path.join(run_dir, "config.json")
     if resume:
         if not os.path.isfile(config_path):
             raise UsageError(f"--resume: no run to resume in {run_dir}")
-        with open(config_path) as f:
-            old = _with_defaults(json.load(f), defaults or {})
+        try:
+            with open(config_path) as f:
+                old = _with_defaults(json.load(f), defaults or {})
+        except (ValueError, TypeError, AttributeError) as e:  # not JSON, or not a JSON object
+            raise UsageError(f"--resume: {config_path} is damaged ({type(e).__name__}: {e})") from None
         new = json.loads(config_json)
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):

@@ -119,7 +119,9 @@ def run(args) -> dict:
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
         restored = checkpoint.restore_latest(mgr, state)
-        state = restored if restored is not None else state
+        if restored is None:  # killed before its first checkpoint: its log rows go with it
+            print(f"--resume: {run_dir} holds no checkpoint yet, so training starts over", file=sys.stderr)
+        state = state if restored is None else restored
     start_iter = int(state.iteration)
     eval_key = jax.random.PRNGKey(args.seed + 10_000)
     log_path = os.path.join(run_dir, cli.LOG_FILE)

@@ -121,6 +121,14 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert [r["iteration"] for r in rows] == [1, 2, 3, 4, 5] and "eval/gw2" in rows[-1]
     assert checkpoint.manager(str(run_dir / "checkpoints")).latest_step() == 5
+    # A run killed before its first checkpoint resumes from the start, and says so.
+    early = tmp_path / "early"
+    early.mkdir()
+    for name in ("config.json", "metrics.jsonl"):
+        (early / name).write_text((run_dir / name).read_text())
+    run.main(tiny(demo_path, early, "--iterations", "1", "--resume", "--no-video"))
+    assert f"--resume: {early} holds no checkpoint yet, so training starts over" in capsys.readouterr().err
+    assert [json.loads(line)["iteration"] for line in open(early / "metrics.jsonl")] == [1]
     with open(run_dir / "metrics.jsonl", "a") as f:  # damage other than a cut-off last line is refused
         f.write("not json\n" + json.dumps({"iteration": 4, "seconds": 1.0}) + "\n")
     with pytest.raises(SystemExit):
@@ -169,6 +177,11 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
                   "--run-dir", str(tmp_path / "fresh")])
     err = capsys.readouterr().err.strip()
     assert "dims" in err and len(err.splitlines()) == 1
+    (tmp_path / "damaged").mkdir()
+    (tmp_path / "damaged" / "config.json").write_text("{cut off")
+    with pytest.raises(SystemExit):
+        run.main(tiny(demo_path, tmp_path / "damaged", "--resume"))
+    assert capsys.readouterr().err.strip().startswith(f"error: --resume: {tmp_path / 'damaged'}/config.json is damaged")
     with pytest.raises(SystemExit):  # the default run directory is a new one: nothing to resume there
         run.main(["--pair", "pendulum_cartpole", "--demo", demo_path, "--resume"])
     assert capsys.readouterr().err.strip() == "error: --resume continues the run in --run-dir DIR: pass it"
