@@ -251,7 +251,10 @@ def run(args) -> dict:
     state = init(layout.place(keys))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
-        restored = checkpoint.restore_latest(mgr, state)
+        try:
+            restored = checkpoint.restore_latest(mgr, state)
+        except checkpoint.CheckpointError as e:
+            raise cli.UsageError(f"--resume: {e}") from None
         if restored is None:  # killed before its first checkpoint: its log rows go with it
             print(f"--resume: {run_dir} holds no checkpoint yet, so training starts over", file=sys.stderr)
         state = layout.place(state if restored is None else restored)

@@ -129,6 +129,14 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     run.main(tiny(demo_path, early, "--iterations", "1", "--resume", "--no-video"))
     assert f"--resume: {early} holds no checkpoint yet, so training starts over" in capsys.readouterr().err
     assert [json.loads(line)["iteration"] for line in open(early / "metrics.jsonl")] == [1]
+    # A damaged latest checkpoint (a disk filled, say) is removed once the one before reads.
+    for path in (run_dir / "checkpoints" / "5").rglob("*"):
+        if path.is_file() and path.parent.name == "d":
+            path.write_bytes(b"damaged")
+    run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume", "--no-video"))
+    assert "removed checkpoint 5; resuming from 4" in capsys.readouterr().err
+    assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == list(range(1, 9))
+    assert checkpoint.manager(str(run_dir / "checkpoints")).all_steps() == [6, 8]
     with open(run_dir / "metrics.jsonl", "a") as f:  # damage other than a cut-off last line is refused
         f.write("not json\n" + json.dumps({"iteration": 4, "seconds": 1.0}) + "\n")
     with pytest.raises(SystemExit):
