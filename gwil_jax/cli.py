@@ -206,11 +206,13 @@ class StopRequest:
     where Python cannot catch signals, Ctrl-C is left as it is."""
 
     def __enter__(self) -> "StopRequest":
-        self.requested = False
+        self.requested, self._installed = False, False
         try:
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            previous = signal.signal(signal.SIGINT, self._handle)
         except ValueError:  # not the main thread
-            self._previous = None
+            return self
+        # None: a handler set outside Python, which cannot be put back; Python's own instead.
+        self._previous, self._installed = previous if previous is not None else signal.default_int_handler, True
         return self
 
     def _handle(self, signum, frame) -> None:
@@ -220,7 +222,7 @@ class StopRequest:
               "Ctrl-C again stops at once", file=sys.stderr)
 
     def __exit__(self, *exc) -> None:
-        if self._previous is not None:
+        if self._installed:
             signal.signal(signal.SIGINT, self._previous)
 
 
