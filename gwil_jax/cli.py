@@ -10,7 +10,9 @@ import math
 import os
 import signal
 import sys
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
+
+from gwil_jax import checkpoint
 
 
 class UsageError(Exception):
@@ -190,6 +192,20 @@ def resume_log(run_dir: str, upto_iteration: int) -> list:
             f.writelines(kept)
         os.replace(tmp, log_path)
     return rows
+
+
+def resumed_state(mgr, like: Any, run_dir: str) -> Any:
+    """`--resume`'s training state: the run's latest readable checkpoint (`checkpoint.restore_latest`),
+    or `like` where it has none yet (killed before its first; said on stderr, and its log rows go
+    with it); UsageError where none can be read."""
+    try:
+        restored = checkpoint.restore_latest(mgr, like)
+    except checkpoint.CheckpointError as e:
+        raise UsageError(f"--resume: {e}") from None
+    if restored is None:
+        print(f"--resume: {run_dir} holds no checkpoint yet, so training starts over", file=sys.stderr)
+        return like
+    return restored
 
 
 def out_of_time(elapsed_s: float, next_pass_s: float, minutes: Optional[float]) -> bool:

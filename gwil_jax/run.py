@@ -251,13 +251,7 @@ def run(args) -> dict:
     state = init(layout.place(keys))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
-        try:
-            restored = checkpoint.restore_latest(mgr, state)
-        except checkpoint.CheckpointError as e:
-            raise cli.UsageError(f"--resume: {e}") from None
-        if restored is None:  # killed before its first checkpoint: its log rows go with it
-            print(f"--resume: {run_dir} holds no checkpoint yet, so training starts over", file=sys.stderr)
-        state = layout.place(state if restored is None else restored)
+        state = layout.place(cli.resumed_state(mgr, state, run_dir))
     start = int(np.asarray(state.iteration)[0])
     log_path = os.path.join(run_dir, cli.LOG_FILE)
     rows = cli.resume_log(run_dir, start) if args.resume else []

@@ -118,13 +118,7 @@ def run(args) -> dict:
     state = init(jax.random.PRNGKey(args.seed))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     if args.resume:
-        try:
-            restored = checkpoint.restore_latest(mgr, state)
-        except checkpoint.CheckpointError as e:
-            raise cli.UsageError(f"--resume: {e}") from None
-        if restored is None:  # killed before its first checkpoint: its log rows go with it
-            print(f"--resume: {run_dir} holds no checkpoint yet, so training starts over", file=sys.stderr)
-        state = state if restored is None else restored
+        state = cli.resumed_state(mgr, state, run_dir)
     start_iter = int(state.iteration)
     eval_key = jax.random.PRNGKey(args.seed + 10_000)
     log_path = os.path.join(run_dir, cli.LOG_FILE)
