@@ -73,20 +73,16 @@ def _read(path: str) -> tuple:
     """(log rows, config dict or {}) of a run directory or a metrics.jsonl file."""
     log, config = path, {}
     if os.path.isdir(path):
-        log = os.path.join(path, cli.LOG_FILE)
-        if os.path.isfile(os.path.join(path, "config.json")):
-            with open(os.path.join(path, "config.json")) as f:
-                config = json.load(f)
+        log, config_path = os.path.join(path, cli.LOG_FILE), os.path.join(path, "config.json")
+        if os.path.isfile(config_path):
+            try:
+                with open(config_path) as f:
+                    config = dict(json.load(f))
+            except (ValueError, TypeError) as e:
+                raise cli.UsageError(f"{config_path} is damaged ({type(e).__name__}: {e})") from None
     if not os.path.isfile(log):
         raise cli.UsageError(f"no log at {log}: pass run directories or their metrics.jsonl")
-    rows = []
-    with open(log) as f:
-        for n, line in enumerate(f, 1):
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                if line.endswith("\n"):  # only a last line cut off by a kill is skipped
-                    raise cli.UsageError(f"line {n} of {log} is not a log row") from None
+    rows, _ = cli.read_log(log)  # a last line cut off by a kill is skipped; any other non-row refused
     if not rows:
         raise cli.UsageError(f"{log} holds no rows")
     return rows, {k: config[k] for k in CONFIG_FIELDS if k in config}

@@ -42,7 +42,10 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):
             raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
-        _read_log(os.path.join(run_dir, LOG_FILE))  # a damaged log is refused before anything is written
+        try:  # a damaged log is refused before anything is written
+            read_log(os.path.join(run_dir, LOG_FILE))
+        except UsageError as e:
+            raise UsageError(f"--resume: {e}") from None
     elif os.path.exists(run_dir):
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
     else:
@@ -153,7 +156,7 @@ def sac_overrides(args) -> dict:
     return out
 
 
-def _read_log(log_path: str) -> tuple:
+def read_log(log_path: str) -> tuple:
     """(rows, lines) of a run's JSONL log, one row per logged iteration (each with "iteration"),
     without a last line cut off mid-write by a kill; a missing log: ([], []). Any other line
     that is not a row: `UsageError`."""
@@ -170,7 +173,7 @@ def _read_log(log_path: str) -> tuple:
         if not (isinstance(row, dict) and isinstance(row.get("iteration"), int)):
             if n == len(lines):
                 break
-            raise UsageError(f"--resume: line {n} of {log_path} is not a log row")
+            raise UsageError(f"line {n} of {log_path} is not a log row")
         rows.append(row)
     return rows, lines
 
@@ -181,7 +184,7 @@ def resume_log(run_dir: str, upto_iteration: int) -> list:
     that the resumed run trains and logs again, and may have left its last line cut off; without
     the cut the log would hold those iterations twice."""
     log_path = os.path.join(run_dir, LOG_FILE)
-    rows, lines = _read_log(log_path)
+    rows, lines = read_log(log_path)
     # The rows up to the first one past the checkpoint, not every row at or before it: a log that
     # holds iterations twice (written before this cut existed) keeps lines and rows in step.
     rows = list(itertools.takewhile(lambda row: row["iteration"] <= upto_iteration, rows))
