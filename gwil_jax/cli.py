@@ -10,6 +10,7 @@ import math
 import os
 import signal
 import sys
+import time
 from typing import Any, Callable, Optional
 
 from gwil_jax import checkpoint
@@ -22,6 +23,16 @@ class UsageError(Exception):
 # The one config field a resume may change: a run may be trained on for more iterations.
 RESUMABLE_CHANGES = ("num_iterations",)
 LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
+
+
+def run_dir_of(given: Optional[str], name: str, resume: bool) -> str:
+    """`--run-dir`, or for a new run `runs/<name>-<timestamp>`; `--resume` needs it given (a new
+    timestamped directory holds nothing to continue)."""
+    if given:
+        return given
+    if resume:
+        raise UsageError("--resume continues the run in --run-dir DIR: pass it")
+    return os.path.join("runs", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
 def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:

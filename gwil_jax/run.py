@@ -231,9 +231,7 @@ def run(args) -> dict:
         raise cli.UsageError(f"no demo of {cfg.expert_env} ships with gwil_jax ({demo_path}); pass --demo PATH, "
                              f"or record one with python -m gwil_jax.train_expert --env {cfg.expert_env}")
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
-    if args.resume and not args.run_dir:
-        raise cli.UsageError("--resume continues the run in --run-dir DIR: pass it")
-    run_dir = args.run_dir or os.path.join("runs", f"{pair}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
     # A shipped demo is recorded by its place in the repository, so that a run directory can be
     # resumed from another checkout or machine.
     demo_name = args.demo or demos.shipped_name(cfg.expert_env)

@@ -102,9 +102,7 @@ def config_from(args) -> train.TrainConfig:
 
 def run(args) -> dict:
     cfg = config_from(args)
-    if args.resume and not args.run_dir:
-        raise cli.UsageError("--resume continues the run in --run-dir DIR: pass it")
-    run_dir = args.run_dir or os.path.join("runs", f"expert-{args.env}-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir = cli.run_dir_of(args.run_dir, f"expert-{args.env}", args.resume)
     cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
     cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(train.TrainConfig()))
     demo_out = None if args.no_demo else args.demo_out or demos.shipped(args.env)
