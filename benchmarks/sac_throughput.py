@@ -45,8 +45,8 @@ def config(args) -> train.TrainConfig:
                              sac=sac.SACConfig(batch_size=args.batch))
 
 
-def ours(args):
-    trainer = train.make_trainer(config(args))
+def ours(args, cfg: train.TrainConfig):
+    trainer = train.make_trainer(cfg)
     iteration = jax.jit(trainer.iteration, donate_argnums=0)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     for _ in range(2):  # compile, and fill enough of the buffer to sample from
@@ -97,13 +97,13 @@ def main(argv=None):
     p.add_argument("--out", type=cli.output_file, default="benchmarks/results/sac_throughput.json")
     args = p.parse_args(argv)
     try:
-        config(args)  # before either trainer runs
+        cfg = config(args)  # before either trainer runs
     except ValueError as e:
         p.error(str(e))
     device = jax.devices()[0].device_kind
     print(f"device: {device}; {args.env}, {args.num_envs} envs, batch {args.batch}, {args.updates} updates/step",
           flush=True)
-    rows = {"gwil_jax": ours(args)}
+    rows = {"gwil_jax": ours(args, cfg)}
     print(f"gwil_jax: {rows['gwil_jax']['env_steps_per_s']:.0f} env steps/s", flush=True)
     rows["brax"] = brax_sac(args)
     print("| trainer | env steps/s | updates/s |\n|---|---|---|")
