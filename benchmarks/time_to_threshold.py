@@ -75,11 +75,7 @@ def _read(path: str) -> tuple:
     if os.path.isdir(path):
         log, config_path = os.path.join(path, cli.LOG_FILE), os.path.join(path, "config.json")
         if os.path.isfile(config_path):
-            try:
-                with open(config_path) as f:
-                    config = dict(json.load(f))
-            except (ValueError, TypeError) as e:
-                raise cli.UsageError(f"{config_path} is damaged ({type(e).__name__}: {e})") from None
+            config = cli.read_config(config_path)
     if not os.path.isfile(log):
         raise cli.UsageError(f"no log at {log}: pass run directories or their metrics.jsonl")
     rows, _ = cli.read_log(log)  # a last line cut off by a kill is skipped; any other non-row refused

@@ -45,10 +45,9 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         if not os.path.isfile(config_path):
             raise UsageError(f"--resume: no run to resume in {run_dir}")
         try:
-            with open(config_path) as f:
-                old = _with_defaults(json.load(f), defaults or {})
-        except (ValueError, TypeError, AttributeError) as e:  # not JSON, or not a JSON object
-            raise UsageError(f"--resume: {config_path} is damaged ({type(e).__name__}: {e})") from None
+            old = _with_defaults(read_config(config_path), defaults or {})
+        except UsageError as e:
+            raise UsageError(f"--resume: {e}") from None
         new = json.loads(config_json)
         kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
         if kept(old) != kept(new):
@@ -82,6 +81,18 @@ def json_fields(config) -> dict:
     """A config dataclass's fields as its config.json holds them (tuples as lists, the rest
     JSON-native or str): what `check_run_dir` compares, and its `defaults`."""
     return json.loads(json.dumps(dataclasses.asdict(config), default=str))
+
+
+def read_config(config_path: str) -> dict:
+    """A run's config.json; `UsageError` where it is not JSON or not a JSON object."""
+    try:
+        with open(config_path) as f:
+            config = json.load(f)
+    except ValueError as e:  # json's JSONDecodeError and a file that is not UTF-8 both are
+        raise UsageError(f"{config_path} is damaged ({type(e).__name__}: {e})") from None
+    if not isinstance(config, dict):
+        raise UsageError(f"{config_path} is damaged (a JSON {type(config).__name__}, not an object)")
+    return config
 
 
 def _with_defaults(stored: dict, defaults: dict) -> dict:
