@@ -10,6 +10,8 @@ each trajectory measure and feature choice, with their true returns:
     (progress part of the way: does GW² fall as a policy gets closer to the expert?);
   - where the agent task is a reflection of the expert's (the maze), the expert demo's own
     actions reflected, replayed from the shared fixed start: Theorem 1's isometric copy, GW² = 0;
+    and that copy ended after 50 / 80 / 95 % of its steps (no rest after: the price of stopping
+    short alone, which a path that follows the demo slower than it pays when the horizon ends it);
   - zero actions and uniform-random actions;
   - the deterministic policy of every seed of each `--policy` run directory.
 
@@ -101,13 +103,19 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
         seeds = json.load(open(os.path.join(run_dir, "config.json")))["seeds"]
         for s in range(seeds):
             scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = policy.load(run_dir, s)
+    rewards = {}
     for name, act in scripted.items():
         ep = mjx_episode(act, agent_env, key, length)
-        out[name] = (ep.obs, ep.action, ep.total)
+        out[name], rewards[name] = (ep.obs, ep.action, ep.total), ep.reward
     for name, demo_obs in must_retrace.items():
         if not np.allclose(out[name][0][:len(demo_obs)], demo_obs, atol=1e-3):  # another start: not its path
             print(f"{agent_env} does not retrace its demo from this start: no '{name}'", file=sys.stderr)
             del out[name]
+    if MIRROR in out:
+        obs, action, _ = out[MIRROR]
+        for part in PARTS:
+            n = int(part * len(obs))
+            out[f"{MIRROR}, ended at {part:.0%}"] = (obs[:n], action[:n], float(rewards[MIRROR][:n].sum()))
     return out
 
 

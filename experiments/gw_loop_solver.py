@@ -64,7 +64,7 @@ def episodes(cfg: GWILConfig, demo, policy_dirs, batch: int, seed: int):
     g = make_gwil(cfg, demo)
     trajs = gw_alignment.candidates(cfg.agent_env, policy_dirs, seed, cfg.episode_length, cfg.expert_env, demo)
     named = [n for n in trajs if "then zero actions" not in n
-             and n not in ("zero actions", "random actions", gw_alignment.MIRROR)]
+             and n not in ("zero actions", "random actions") and not n.startswith(gw_alignment.MIRROR)]
     fixed = [gw_alignment.as_episode(*trajs[n][:2], cfg.episode_length) for n in named]
     n_random = batch - len(fixed)
     if n_random < 1:
