@@ -7,7 +7,9 @@ episode length, beside the reflected maze's expert demo, and reads the positions
 goal disc was reached and in how many steps, the furthest and the final progress along the
 corridor's centre line (`envs.maze.corridor_progress`: 0 at the start, 0.5 at the middle of the
 crossing at the far end of the arms, 1 at the goal), and the closest straight-line approach to
-the goal (the start is 0.44 away).
+the goal (the start is 0.44 away). The last column goes on to the task's own episode length
+(1000 steps, what `python -m gwil_jax.evaluate` runs): the step at which the goal is reached
+in it, or "no".
 
     python experiments/maze_paths.py --policy experiments/policies/maze_reflected-h100-4seeds
 
@@ -52,19 +54,26 @@ def main(argv=None):
     task = envs.make(TASK)
     d = demos.load(demos.shipped(TASK))
     # obs = (velocity, position, goal); a demo shorter than the task's episodes ended at the goal.
-    rows = {"reflected maze expert demo": path_summary(task, d.obs[:, 2:4], reached=len(d.obs) < task.episode_length)}
+    demo_arrived = len(d.obs) < task.episode_length
+    rows = {"reflected maze expert demo": {**path_summary(task, d.obs[:, 2:4], reached=demo_arrived),
+                                           "goal_step_in_task_episode": len(d.obs) if demo_arrived else None}}
     for run_dir in args.policy:
         cfg = json.load(open(os.path.join(run_dir, "config.json")))
         if cfg["agent_env"] != TASK:
             p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
+        horizon = cfg["episode_length"] or task.episode_length
         for s in range(cfg["seeds"]):
-            ep = mjx_episode(policy.load(run_dir, s), TASK, jax.random.PRNGKey(0), cfg["episode_length"])
-            rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = path_summary(
-                task, ep.qpos[:, :2], reached=ep.total > 0)
-    print(f"{'point mass':40s} {'goal':>5s} {'steps':>6s} {'furthest':>9s} {'final':>6s} {'closest':>8s}")
+            ep = mjx_episode(policy.load(run_dir, s), TASK, jax.random.PRNGKey(0), task.episode_length)
+            arrived = ep.total > 0  # the goal ends the episode, in the task's episode length
+            row = path_summary(task, ep.qpos[:horizon, :2], reached=arrived and len(ep.reward) <= horizon)
+            row["goal_step_in_task_episode"] = len(ep.reward) if arrived else None
+            rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = row
+    print(f"{'point mass':40s} {'goal':>5s} {'steps':>6s} {'furthest':>9s} {'final':>6s} {'closest':>8s} "
+          f"{'goal in ' + str(task.episode_length):>12s}")
     for name, r in rows.items():
+        late = r["goal_step_in_task_episode"]
         print(f"{name:40s} {'yes' if r['goal'] else 'no':>5s} {r['steps']:6d} {r['max_progress']:9.2f} "
-              f"{r['final_progress']:6.2f} {r['closest_to_goal']:8.2f}")
+              f"{r['final_progress']:6.2f} {r['closest_to_goal']:8.2f} {late if late else 'no':>12}")
     os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
     with open(args.out, "w") as f:
         json.dump({"rows": rows, "device": jax.devices()[0].device_kind}, f, indent=1)
