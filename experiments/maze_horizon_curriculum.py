@@ -1,0 +1,97 @@
+"""Does a longer horizon pull a maze policy that stops short on to the goal?
+
+Over 300-step episodes GW² on the maze's positions ranks paths that stop short of the goal below
+paths that arrive; over 400 steps it ranks every path that arrives first, but SAC trained at 400
+steps from scratch stays near the start (experiments/README.md, the maze). This trains a
+`gwil_jax.run` config at its own horizon for `--iterations` iterations, then goes on at
+`--then-episode-length` for `--then-iterations` more with the same SAC state (networks,
+optimisers, temperature) and a fresh replay buffer and reward statistics (the rewards of the
+first horizon's episodes are not the second's). Flags after `--` are the main job's.
+
+    python experiments/maze_horizon_curriculum.py --iterations 250 --then-episode-length 400 \\
+        --then-iterations 150 --out-dir runs/curriculum -- --pair maze_reflected --seeds 2 --seed 8 \\
+        --measure mixed --expert-obs-dims 2,3 --agent-obs-dims 2,3
+
+Writes OUT_DIR/first and OUT_DIR/then, each a policy directory for `gwil_jax.policy.load` and
+`experiments/maze_paths.py`, and OUT_DIR/metrics.jsonl (every evaluation of both phases).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from gwil_jax import cli, demos, policy, run
+
+
+def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_key, log, phase: str):
+    """`n` compiled iterations of seed-stacked `state`, evaluated every `eval_every`; rows to `log`."""
+    t0 = time.time()
+    for i in range(1, n + 1):
+        state, metrics = iteration(state)
+        if i % eval_every == 0 or i == n:
+            ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, i), seeds)))
+            row = {"phase": phase, "iteration": int(np.asarray(state.iteration)[0]), "seconds": time.time() - t0,
+                   "gw2": float(np.mean(jax.device_get(metrics["gw2"]))),
+                   **{f"{k}_per_seed": [float(x) for x in v] for k, v in ev.items()}}
+            log.write(json.dumps(row) + "\n"), log.flush()
+            print(f"{phase} {row['iteration']:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
+                  f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
+                  f"goal={row['eval/terminated_per_seed']}", flush=True)
+    return state
+
+
+def save(out_dir: str, cfg, args, state) -> None:
+    os.makedirs(out_dir)
+    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demos.shipped_name(cfg.expert_env))
+    cli.write_config(out_dir, json.dumps(record, sort_keys=True, default=str))
+    policy.save(out_dir, state.agent.actor)
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    ours, theirs = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--iterations", type=int, required=True, help="at the run config's own episode length")
+    p.add_argument("--then-episode-length", type=int, required=True)
+    p.add_argument("--then-iterations", type=int, required=True)
+    p.add_argument("--eval-every", type=int, default=10)
+    p.add_argument("--out-dir", required=True)
+    a = p.parse_args(ours)
+    if os.path.exists(a.out_dir):
+        p.error(f"{a.out_dir} exists; choose another")
+    try:
+        args = run.parse(theirs)
+        first = run.config_from(args)
+        then = dataclasses.replace(first, episode_length=a.then_episode_length)
+    except (cli.UsageError, ValueError) as e:
+        p.error(str(e))
+    demo_path = args.demo or demos.shipped(first.expert_env)
+    os.makedirs(a.out_dir)
+    log = open(os.path.join(a.out_dir, "metrics.jsonl"), "w")
+    eval_key = jax.random.PRNGKey(args.seed + 1)
+
+    _, _, init, iteration, evaluate = run.compiled(first, demo_path, args.seeds)
+    state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
+    state = train(iteration, evaluate, state, a.iterations, a.eval_every, args.seeds, eval_key, log, "first")
+    save(os.path.join(a.out_dir, "first"), first, args, state)
+
+    _, _, _, iteration, evaluate = run.compiled(then, demo_path, args.seeds)
+    # An empty buffer (replay.init's zeros, position and size 0) and no reward statistics.
+    state = state.replace(buffer=jax.tree.map(jnp.zeros_like, state.buffer),
+                          reward_moments=jnp.zeros_like(state.reward_moments))
+    state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, args.seeds, eval_key, log, "then")
+    save(os.path.join(a.out_dir, "then"), then, args, state)
+    log.close()
+
+
+if __name__ == "__main__":
+    main()
