@@ -51,12 +51,11 @@ def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_
 
 def save(out_dir: str, cfg, args, state) -> None:
     os.makedirs(out_dir)
-    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demos.shipped_name(cfg.expert_env))
-    cli.write_config(out_dir, json.dumps(record, sort_keys=True, default=str))
+    cli.write_config(out_dir, run.config_json(cfg, args))
     policy.save(out_dir, state.agent.actor)
 
 
-def main(argv=None):
+def curriculum(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     ours, theirs = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -72,14 +71,14 @@ def main(argv=None):
         args = run.parse(theirs)
         first = run.config_from(args)
         then = dataclasses.replace(first, episode_length=a.then_episode_length)
+        demo_path = run.demo_path_of(first, args)
     except (cli.UsageError, ValueError) as e:
         p.error(str(e))
-    demo_path = args.demo or demos.shipped(first.expert_env)
+    # This loads the demo: a bad one stops here, before OUT_DIR is made.
+    _, _, init, iteration, evaluate = run.compiled(first, demo_path, args.seeds)
     os.makedirs(a.out_dir)
     log = open(os.path.join(a.out_dir, "metrics.jsonl"), "w")
     eval_key = jax.random.PRNGKey(args.seed + 1)
-
-    _, _, init, iteration, evaluate = run.compiled(first, demo_path, args.seeds)
     state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
     state = train(iteration, evaluate, state, a.iterations, a.eval_every, args.seeds, eval_key, log, "first")
     save(os.path.join(a.out_dir, "first"), first, args, state)
@@ -92,6 +91,8 @@ def main(argv=None):
     save(os.path.join(a.out_dir, "then"), then, args, state)
     log.close()
 
+
+main = cli.main(curriculum, errors=(demos.DemoError,))  # a bad demo or config: one line, exit 2
 
 if __name__ == "__main__":
     main()

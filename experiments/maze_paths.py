@@ -61,7 +61,7 @@ def main(argv=None):
         cfg = json.load(open(os.path.join(run_dir, "config.json")))
         if cfg["agent_env"] != TASK:
             p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
-        horizon = cfg["episode_length"] or task.episode_length
+        horizon = cfg["episode_length"]
         for s in range(cfg["seeds"]):
             ep = mjx_episode(policy.load(run_dir, s), TASK, jax.random.PRNGKey(0), task.episode_length)
             arrived = ep.total > 0  # the goal ends the episode, in the task's episode length

@@ -221,8 +221,8 @@ def _video(run_dir: str, cfg: GWILConfig, demo_path: str, seed: int = 0) -> None
         print(f"no video: {e}", file=sys.stderr)
 
 
-def run(args) -> dict:
-    cfg = config_from(args)
+def demo_path_of(cfg: GWILConfig, args) -> str:
+    """The demo a run imitates: `--demo`, else the one shipped for the expert task (UsageError if none)."""
     demo_path = args.demo or demos.shipped(cfg.expert_env)
     if args.demo is None and not os.path.isfile(demo_path):
         if not os.path.isdir(os.path.dirname(demo_path)):  # `pip install .` copies the package alone
@@ -230,13 +230,24 @@ def run(args) -> dict:
                                  "install it from a checkout with pip install -e, or pass --demo PATH")
         raise cli.UsageError(f"no demo of {cfg.expert_env} ships with gwil_jax ({demo_path}); pass --demo PATH, "
                              f"or record one with python -m gwil_jax.train_expert --env {cfg.expert_env}")
-    pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
-    run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
+    return demo_path
+
+
+def config_json(cfg: GWILConfig, args) -> str:
+    """A run directory's config.json: the config, the seeds and the demo."""
     # A shipped demo is recorded by its place in the repository, so that a run directory can be
     # resumed from another checkout or machine.
     demo_name = args.demo or demos.shipped_name(cfg.expert_env)
     record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_name)
-    cfg_json = json.dumps(record, sort_keys=True, default=str)
+    return json.dumps(record, sort_keys=True, default=str)
+
+
+def run(args) -> dict:
+    cfg = config_from(args)
+    demo_path = demo_path_of(cfg, args)
+    pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
+    run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
+    cfg_json = config_json(cfg, args)
     cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(GWILConfig()))
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
