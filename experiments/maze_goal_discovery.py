@@ -4,9 +4,10 @@ The maze's episodes end only in the goal disc, so a logged iteration whose mean 
 length (`episode_length`: over its episodes and seeds) falls below the horizon had at least one
 stochastic-policy episode reach the goal; an evaluation whose `eval/terminated` is above 0 had a
 deterministic episode reach it. The horizon is iteration 1's episode length (its random actions
-never reach the goal, 0.44 from the start round a U). For each log this prints the iteration of
-the first of each, how many iterations had a training episode at the goal, and the share of
-evaluations with one there (`eval_goal_share`):
+never reach the goal, 0.44 from the start round a U), or a row's own `horizon` where it has one
+(`maze_horizon_curriculum.py`'s logs change it between phases). For each log this prints the
+iteration of the first of each, how many iterations had a training episode at the goal, and the
+share of evaluations with one there (`eval_goal_share`):
 
     python experiments/maze_goal_discovery.py                      # every maze log shipped
     python experiments/maze_goal_discovery.py runs/maze/metrics.jsonl
@@ -27,7 +28,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def discovery(rows: list) -> dict:
     """What one run's metrics rows (dicts, in iteration order) say about reaching the goal."""
     horizon = rows[0]["episode_length"]
-    train = [r["iteration"] for r in rows if r["episode_length"] < horizon - 1e-4]
+    train = [r["iteration"] for r in rows if r["episode_length"] < r.get("horizon", horizon) - 1e-4]
     evals = [r for r in rows if "eval/terminated" in r]
     goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
     return dict(iterations=rows[-1]["iteration"], horizon=horizon,

@@ -13,7 +13,8 @@ first horizon's episodes are not the second's). Flags after `--` are the main jo
         --measure mixed --expert-obs-dims 2,3 --agent-obs-dims 2,3
 
 Writes OUT_DIR/first and OUT_DIR/then, each a policy directory for `gwil_jax.policy.load` and
-`experiments/maze_paths.py`, and OUT_DIR/metrics.jsonl (every evaluation of both phases).
+`experiments/maze_paths.py`, and OUT_DIR/metrics.jsonl (`gwil_jax.run`'s rows, every iteration of
+both phases, with `phase` and `horizon`: that phase's episode length).
 """
 
 from __future__ import annotations
@@ -32,20 +33,28 @@ import numpy as np
 from gwil_jax import cli, demos, policy, run
 
 
-def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_key, log, phase: str):
-    """`n` compiled iterations of seed-stacked `state`, evaluated every `eval_every`; rows to `log`."""
-    t0 = time.time()
+def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_key, log, phase: str,
+          horizon: int, t0: float):
+    """`n` compiled iterations of seed-stacked `state`, evaluated every `eval_every`; rows to `log`.
+
+    Rows are `gwil_jax.run`'s (every iteration: its training metrics, means over seeds; evaluations
+    also per seed) with the phase and its episode length (`horizon`) added; `seconds` counts from `t0`.
+    """
     for i in range(1, n + 1):
+        t_iter = time.time()
         state, metrics = iteration(state)
+        metrics = jax.device_get(metrics)
+        row = {"phase": phase, "horizon": horizon, "iteration": int(np.asarray(state.iteration)[0]),
+               "env_steps": int(np.asarray(state.env_steps).sum()), "seconds": time.time() - t0,
+               "iteration_seconds": time.time() - t_iter, **{k: float(np.mean(v)) for k, v in metrics.items()}}
         if i % eval_every == 0 or i == n:
             ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, i), seeds)))
-            row = {"phase": phase, "iteration": int(np.asarray(state.iteration)[0]), "seconds": time.time() - t0,
-                   "gw2": float(np.mean(jax.device_get(metrics["gw2"]))),
-                   **{f"{k}_per_seed": [float(x) for x in v] for k, v in ev.items()}}
-            log.write(json.dumps(row) + "\n"), log.flush()
+            row.update({k: float(np.mean(v)) for k, v in ev.items()})
+            row.update({f"{k}_per_seed": [float(x) for x in v] for k, v in ev.items()})
             print(f"{phase} {row['iteration']:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
                   f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
                   f"goal={row['eval/terminated_per_seed']}", flush=True)
+        log.write(json.dumps(row) + "\n"), log.flush()
     return state
 
 
@@ -80,14 +89,17 @@ def curriculum(argv=None):
     log = open(os.path.join(a.out_dir, "metrics.jsonl"), "w")
     eval_key = jax.random.PRNGKey(args.seed + 1)
     state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
-    state = train(iteration, evaluate, state, a.iterations, a.eval_every, args.seeds, eval_key, log, "first")
+    t0 = time.time()
+    state = train(iteration, evaluate, state, a.iterations, a.eval_every, args.seeds, eval_key, log, "first",
+                  first.episode_length, t0)
     save(os.path.join(a.out_dir, "first"), first, args, state)
 
     _, _, _, iteration, evaluate = run.compiled(then, demo_path, args.seeds)
     # An empty buffer (replay.init's zeros, position and size 0) and no reward statistics.
     state = state.replace(buffer=jax.tree.map(jnp.zeros_like, state.buffer),
                           reward_moments=jnp.zeros_like(state.reward_moments))
-    state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, args.seeds, eval_key, log, "then")
+    state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, args.seeds, eval_key, log, "then",
+                  then.episode_length, t0)
     save(os.path.join(a.out_dir, "then"), then, args, state)
     log.close()
 
