@@ -49,8 +49,7 @@ def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_
                "iteration_seconds": time.time() - t_iter, **{k: float(np.mean(v)) for k, v in metrics.items()}}
         if i % eval_every == 0 or i == n:
             ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, i), seeds)))
-            row.update({k: float(np.mean(v)) for k, v in ev.items()})
-            row.update({f"{k}_per_seed": [float(x) for x in v] for k, v in ev.items()})
+            row.update(run.eval_fields(ev))
             print(f"{phase} {row['iteration']:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
                   f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
                   f"goal={row['eval/terminated_per_seed']}", flush=True)

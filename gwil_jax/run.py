@@ -242,6 +242,16 @@ def config_json(cfg: GWILConfig, args) -> str:
     return json.dumps(record, sort_keys=True, default=str)
 
 
+def eval_fields(ev: dict) -> dict:
+    """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
+    metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
+    fields = {k: float(np.mean(v)) for k, v in ev.items()}
+    for k in ("eval/true_return", "eval/terminated", "eval/gw2", "eval/speed"):
+        if k in ev:
+            fields[f"{k}_per_seed"] = [float(x) for x in ev[k]]
+    return fields
+
+
 def run(args) -> dict:
     cfg = config_from(args)
     demo_path = demo_path_of(cfg, args)
@@ -306,12 +316,7 @@ def run(args) -> dict:
                 else:
                     ev = jax.device_get(evaluate(state, eval_keys(done)))
                 eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
-                row.update({k: float(np.mean(v)) for k, v in ev.items()})
-                row["eval/true_return_per_seed"] = [float(x) for x in ev["eval/true_return"]]
-                row["eval/terminated_per_seed"] = [float(x) for x in ev["eval/terminated"]]
-                row["eval/gw2_per_seed"] = [float(x) for x in ev["eval/gw2"]]
-                if "eval/speed" in ev:
-                    row["eval/speed_per_seed"] = [float(x) for x in ev["eval/speed"]]
+                row.update(eval_fields(ev))
             rows.append(row)
             log.write(json.dumps(row) + "\n"), log.flush()
             if writer is not None:
