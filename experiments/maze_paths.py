@@ -46,6 +46,19 @@ def path_summary(task: maze.PointMassMaze, positions: np.ndarray, reached: bool)
             "final_position": [float(v) for v in positions[-1]]}
 
 
+def run_names(run_dirs: list) -> list:
+    """Each run directory's name in the table: its last path component, or as many trailing ones as
+    tell it apart from the others' (curriculum runs all end in `first` and `then`)."""
+    parts = [os.path.normpath(d).split(os.sep) for d in run_dirs]
+    names = []
+    for i, own in enumerate(parts):
+        k = 1
+        while k < len(own) and any(j != i and other[-k:] == own[-k:] for j, other in enumerate(parts)):
+            k += 1
+        names.append("/".join(own[-k:]))
+    return names
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable)")
@@ -57,7 +70,9 @@ def main(argv=None):
     demo_arrived = len(d.obs) < task.episode_length
     rows = {"reflected maze expert demo": {**path_summary(task, d.obs[:, 2:4], reached=demo_arrived),
                                            "goal_step_in_task_episode": len(d.obs) if demo_arrived else None}}
-    for run_dir in args.policy:
+    if len(set(map(os.path.realpath, args.policy))) < len(args.policy):
+        p.error("a --policy directory is given twice")
+    for run_dir, name in zip(args.policy, run_names(args.policy)):
         cfg = json.load(open(os.path.join(run_dir, "config.json")))
         if cfg["agent_env"] != TASK:
             p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
@@ -67,7 +82,7 @@ def main(argv=None):
             arrived = ep.total > 0  # the goal ends the episode, in the task's episode length
             row = path_summary(task, ep.qpos[:horizon, :2], reached=arrived and len(ep.reward) <= horizon)
             row["goal_step_in_task_episode"] = len(ep.reward) if arrived else None
-            rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = row
+            rows[f"{name} seed {s}"] = row
     print(f"{'point mass':40s} {'goal':>5s} {'steps':>6s} {'furthest':>9s} {'final':>6s} {'closest':>8s} "
           f"{'goal in ' + str(task.episode_length):>12s}")
     for name, r in rows.items():
