@@ -44,9 +44,8 @@ def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_
         t_iter = time.time()
         state, metrics = iteration(state)
         metrics = jax.device_get(metrics)
-        row = {"phase": phase, "horizon": horizon, "iteration": int(np.asarray(state.iteration)[0]),
-               "env_steps": int(np.asarray(state.env_steps).sum()), "seconds": time.time() - t0,
-               "iteration_seconds": time.time() - t_iter, **{k: float(np.mean(v)) for k, v in metrics.items()}}
+        row = {"phase": phase, "horizon": horizon, **run.train_fields(state, metrics, time.time() - t0,
+                                                                       time.time() - t_iter)}
         if i % eval_every == 0 or i == n:
             ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, i), seeds)))
             row.update(run.eval_fields(ev))

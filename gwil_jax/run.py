@@ -242,6 +242,15 @@ def config_json(cfg: GWILConfig, args) -> str:
     return json.dumps(record, sort_keys=True, default=str)
 
 
+def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float) -> dict:
+    """A metrics row's fields of one training iteration of seed-stacked `state` (after it): the
+    iterations done, env steps summed over seeds, the wall-clock `seconds` since the run began and
+    this iteration's, and each training metric (`iteration`'s, each of shape [seeds]) as its mean."""
+    return {"iteration": int(np.asarray(state.iteration)[0]), "env_steps": int(np.asarray(state.env_steps).sum()),
+            "seconds": seconds, "iteration_seconds": iteration_seconds,
+            **{k: float(np.mean(v)) for k, v in metrics.items()}}
+
+
 def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
@@ -303,9 +312,7 @@ def run(args) -> dict:
             state, metrics = iteration(state)
             metrics = jax.device_get(metrics)
             done = i + 1
-            row = {"iteration": done, "env_steps": int(np.asarray(state.env_steps).sum()),
-                   "seconds": time.time() - t0, "iteration_seconds": time.time() - t_iter,
-                   **{k: float(np.mean(v)) for k, v in metrics.items()}}
+            row = train_fields(state, metrics, time.time() - t0, time.time() - t_iter)
             # Ctrl-C ends the run as a spent budget does: this iteration is evaluated and saved.
             out_of_time = stop.requested or cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds,
                                                             args.minutes)
