@@ -1,0 +1,91 @@
+"""How much cartpole_swingup return can a cartpole earn by imitating the pendulum demo exactly?
+
+GW² is 0 for a cartpole whose pole traces the pendulum demo's path step for step, so that is
+what GWIL rewards most. This script puts the demo's pole on the cartpole step for step (hinge
+angle from the demo's zz and xz, angular velocity from the demo's), holds the cart still at the
+centre, applies no force, and sums cartpole_swingup's own reward (`envs/cartpole.py`). The
+result is an upper bound on the true return of any such imitation, because a real cartpole must
+move the cart and push on it to move its pole, and that lowers the reward's `centered` and
+`small_control` terms.
+
+The pendulum's control step is 0.02 s and the cartpole's 0.01 s. So step for step, the pole turns
+twice as fast in rad/s as the demo's (`--velocity-factor 2`, the default). A factor of 1 keeps
+the demo's rad/s.
+
+The table also shows the demo mirrored in zz (zz → −zz), which is the other copy at GW² 0
+(experiments/README.md, "The objective matches the demo upside down"). Reversed in time, the
+mirror is reachable from the cartpole's hanging start, and the uniform-measure agents found it.
+Beside them is the cartpole expert's own demo, with its true return.
+
+    python experiments/demo_ceiling.py
+
+Writes JSON (default experiments/results/demo_ceiling_pendulum_cartpole.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import envs  # noqa: E402
+from gwil_jax import cli, demos  # noqa: E402
+
+UPRIGHT_COSINE = 0.95  # "up" for the table's first-step column: within 18° of upright
+
+
+def pole_returns(task, angle: np.ndarray, angular_velocity: np.ndarray) -> dict:
+    """The sums over steps of cartpole_swingup's reward terms, for a pole at `angle` (T,) rad
+    (0: upright) turning at `angular_velocity` (T,) rad/s, with the cart at rest at the centre
+    and zero force."""
+    def terms(theta, omega):
+        data = task.pipeline_init(jnp.stack([0.0, theta]), jnp.stack([0.0, omega]))
+        return task.reward_terms(data, jnp.zeros(task.sys.nu), task.initial_info())[1]
+
+    sums = jax.jit(jax.vmap(terms))(jnp.asarray(angle, jnp.float32), jnp.asarray(angular_velocity, jnp.float32))
+    return {k: float(v.sum()) for k, v in sums.items()}
+
+
+def first_up(zz: np.ndarray) -> int:
+    """The first step with the pole within the table's upright bound; −1 if none."""
+    up = np.flatnonzero(zz > UPRIGHT_COSINE)
+    return int(up[0]) if up.size else -1
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--velocity-factor", type=cli.positive_float, default=2.0,
+                   help="the cartpole pole's rad/s per the demo's (default 2: step for step)")
+    p.add_argument("--out", type=cli.output_file,
+                   default=os.path.join("experiments", "results", "demo_ceiling_pendulum_cartpole.json"))
+    args = p.parse_args(argv)
+    demo = demos.load(demos.shipped("pendulum_swingup"))
+    expert = demos.load(demos.shipped("cartpole_swingup"))
+    task = envs.make("cartpole_swingup")
+    zz, xz, omega = demo.obs[:, 0], demo.obs[:, 1], demo.obs[:, 2] * args.velocity_factor
+    table = {
+        "pendulum demo, step for step": {**pole_returns(task, np.arctan2(xz, zz), omega), "first_up": first_up(zz)},
+        "pendulum demo mirrored in zz": {**pole_returns(task, np.arctan2(xz, -zz), omega), "first_up": first_up(-zz)},
+        # Cartpole obs: (x, zz, xz, x_dot, theta_dot); its demo's reward is the true one, cart and force included.
+        "cartpole expert's demo": {"smooth": float(expert.reward.sum()), "first_up": first_up(expert.obs[:, 1])},
+    }
+    print(f"cartpole_swingup return over {len(zz)} steps: the demo's pole on a still, centred cart, with no force "
+          f"(pole rad/s × {args.velocity_factor:g})")
+    print(f"{'':32s} {'return':>7s} {'Σ upright':>10s} {'first up':>9s}")
+    for name, row in table.items():
+        print(f"{name:32s} {row['smooth']:7.1f} {row.get('upright', float('nan')):10.1f} {row['first_up']:9d}")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump({"velocity_factor": args.velocity_factor, "upright_cosine": UPRIGHT_COSINE,
+                   "episode_steps": len(zz), "table": table}, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
