@@ -92,13 +92,15 @@ def main(argv=None):
     args = p.parse_args(argv)
     demo = demos.load(demos.shipped("pendulum_swingup"))
     expert = demos.load(demos.shipped("cartpole_swingup"))
-    task = envs.make("cartpole_swingup")
-    demo_dt = float(envs.make("pendulum_swingup").dt)  # s per demo step
+    task, pendulum = envs.make("cartpole_swingup"), envs.make("pendulum_swingup")
+    demo_dt = float(pendulum.dt)  # s per demo step
     factor = args.velocity_factor or demo_dt / float(task.dt)
-    zz, xz, omega = demo.obs[:, 0], demo.obs[:, 1], demo.obs[:, 2] * factor
+    zz, omega = demo.obs[:, 0], demo.obs[:, 2] * factor
+    angle = pendulum.qpos_from_obs(demo.obs)[:, 0]  # the hinge angle, as the cartpole's (0: upright)
+    mirrored = pendulum.qpos_from_obs(demo.obs * np.array([-1.0, 1.0, 1.0]))[:, 0]
     table = {
-        "pendulum demo, step for step": {**pole_returns(task, np.arctan2(xz, zz), omega), "first_up": first_up(zz)},
-        "pendulum demo mirrored in zz": {**pole_returns(task, np.arctan2(xz, -zz), omega), "first_up": first_up(-zz)},
+        "pendulum demo, step for step": {**pole_returns(task, angle, omega), "first_up": first_up(zz)},
+        "pendulum demo mirrored in zz": {**pole_returns(task, mirrored, omega), "first_up": first_up(-zz)},
         # Cartpole obs: (x, zz, xz, x_dot, theta_dot); its demo's reward is the true one, cart and force included.
         "cartpole expert's demo": {"smooth": float(expert.reward.sum()), "first_up": first_up(expert.obs[:, 1])},
     }
@@ -106,7 +108,7 @@ def main(argv=None):
     # demo_dt / factor and turns the pole `factor` times faster.
     horizontal = np.flatnonzero(np.abs(zz[:-1]) < HORIZONTAL_COSINE)
     needed = factor**2 * np.diff(demo.obs[:, 2])[horizontal] / demo_dt
-    reachable = pole_acceleration_range(task, np.arctan2(xz, zz)[horizontal], omega[horizontal])
+    reachable = pole_acceleration_range(task, angle[horizontal], omega[horizontal])
     outside = (needed < reachable[:, 0]) | (needed > reachable[:, 1])
     print(f"cartpole_swingup return over {len(zz)} steps: the demo's pole on a still, centred cart, with no force "
           f"(pole rad/s × {factor:g})")
