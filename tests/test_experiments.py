@@ -85,3 +85,26 @@ def test_the_reflected_demo_is_an_isometric_copy_at_zero_gw():
         gw2 = {name: float(gwil.gw_rewards(alignment.as_episode(obs, action, length))[1].cost[0])
                for name, (obs, action, _) in trajectories.items() if name in (alignment.MIRROR, "random actions")}
         assert abs(gw2[alignment.MIRROR]) < 1e-6 and gw2["random actions"] > 0.01, (state_only, gw2)
+
+
+def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
+    out = tmp_path / "discovery.json"
+    load_script("maze_goal_discovery").main(["--out", str(out)])
+    with open(os.path.join(ROOT, "experiments", "results", "maze_goal_discovery.json")) as f:
+        shipped = json.load(f)
+    table = json.loads(out.read_text())
+    assert table == shipped  # a maze log shipped since the JSON was written would show here
+    # The README's claim: no run whose evaluations never reached the goal had a training episode reach it.
+    never = [run for run in table.values() if run["first_eval_goal"] is None]
+    assert never and all(run["first_training_goal"] is None for run in never)
+
+
+def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
+    discovery = load_script("maze_goal_discovery").discovery
+    rows = [{"iteration": 1, "episode_length": 300.0, "eval/terminated": 0.0},
+            {"iteration": 2, "episode_length": 290.0},  # an episode ended early: in the goal
+            {"iteration": 3, "episode_length": 300.0, "eval/terminated": 0.25},
+            {"iteration": 4, "episode_length": 390.0, "horizon": 400}]  # a longer horizon's phase
+    found = discovery(rows)
+    assert (found["first_training_goal"], found["training_goal_iterations"]) == (2, 2)
+    assert (found["first_eval_goal"], found["eval_goal_share"], found["evaluations"]) == (3, 0.5, 2)
