@@ -75,12 +75,13 @@ def test_the_reflected_demo_is_an_isometric_copy_at_zero_gw():
     alignment = load_script("gw_alignment")
     expert_env, agent_env = run.PAIRS["maze_reflected"]
     demo = demos.load(demos.shipped(expert_env))
-    length = run.PAIR_SETTINGS["maze_reflected"]["episode_length"]
+    settings = run.PAIR_SETTINGS["maze_reflected"]
+    length = settings["episode_length"]
     trajectories = alignment.candidates(agent_env, [], 0, length, expert_env, demo)
     assert trajectories[alignment.MIRROR][2] > 0  # the goal's sparse reward
     for state_only in (False, True):
-        cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=4, state_only=state_only,
-                         measure="ramp", distance_scale="expert", episode_length=length)
+        cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=4,
+                         **{**settings, "state_only": state_only})
         gwil = make_gwil(cfg, demo)
         gw2 = {name: float(gwil.gw_rewards(alignment.as_episode(obs, action, length))[1].cost[0])
                for name, (obs, action, _) in trajectories.items() if name in (alignment.MIRROR, "random actions")}
