@@ -306,6 +306,7 @@ def run(args) -> dict:
         first_eval = pool.submit(evaluate, state, eval_keys(1))  # `state` bound now: the loop rebinds it
         pool.shutdown(wait=False)  # the thread ends with this one evaluation
     eval_seconds = 0.0
+    last_eval = next((r for r in reversed(rows) if "eval/true_return" in r), {})
     with cli.StopRequest() as stop:
         for i in bar:
             t_iter = time.time()
@@ -330,8 +331,13 @@ def run(args) -> dict:
                 for k, v in row.items():
                     if isinstance(v, float):
                         writer.add_scalar(k, v, row["env_steps"])
-            cli.report(bar, done, row["seconds"], line="eval/true_return" in row, gw2=f"{row['gw2']:.4f}",
-                       true=f"{row.get('eval/true_return', float('nan')):.1f}",
+            if "eval/true_return" in row:
+                last_eval = row
+            # The training episodes' GW² and pseudo-return; the last evaluation's GW² and true return.
+            cli.report(bar, done, row["seconds"], line=last_eval is row, env_steps=f"{row['env_steps']:,}",
+                       gw2=f"{row['gw2']:.4f}", pseudo_return=f"{row['pseudo_return']:.2f}",
+                       eval_gw2=f"{last_eval.get('eval/gw2', float('nan')):.4f}",
+                       true=f"{last_eval.get('eval/true_return', float('nan')):.1f}",
                        sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
             if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
                 policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick

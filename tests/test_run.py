@@ -48,11 +48,16 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     # The video, or (a machine without OpenGL) one line saying why there is none.
     err = capsys.readouterr().err
     # Under pytest stderr is no terminal, so tqdm draws no bar: each evaluation prints a line instead.
-    assert "iteration 1/2 (" in err and "iteration 2/2 (" in err and "gw2=" in err
+    assert "iteration 1/2 (" in err and "iteration 2/2 (" in err
     assert os.path.getsize(run_dir / "agent_vs_expert.mp4") > 1000 if "no video:" not in err else \
         len([line for line in err.splitlines() if "no video:" in line]) == 1
     rows = [json.loads(line) for line in open(run_dir / "metrics.jsonl")]
     assert all(np.isfinite(r["gw2"]) and r["gw2"] > 0 for r in rows)
+    # The live metrics the issue names, as logged: the training episodes' and the evaluation's.
+    last = rows[-1]
+    assert (f"iteration 2/2 ({last['seconds']:.0f} s): env_steps={last['env_steps']:,} gw2={last['gw2']:.4f} "
+            f"pseudo_return={last['pseudo_return']:.2f} eval_gw2={last['eval/gw2']:.4f} "
+            f"true={last['eval/true_return']:.1f} sps=") in err
     assert len(rows[-1]["eval/true_return_per_seed"]) == 2
     # The seed the run names is the one of lowest last-evaluation GW² (chosen without the true reward).
     assert summary["seed_by_gw2"] == int(np.argmin(rows[-1]["eval/gw2_per_seed"]))
