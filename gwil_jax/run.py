@@ -325,16 +325,15 @@ def run(args) -> dict:
                     ev = jax.device_get(evaluate(state, eval_keys(done)))
                 eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
                 row.update(eval_fields(ev))
+                last_eval = row
             rows.append(row)
             log.write(json.dumps(row) + "\n"), log.flush()
             if writer is not None:
                 for k, v in row.items():
                     if isinstance(v, float):
                         writer.add_scalar(k, v, row["env_steps"])
-            if "eval/true_return" in row:
-                last_eval = row
             # The training episodes' GW² and pseudo-return; the last evaluation's GW² and true return.
-            cli.report(bar, done, row["seconds"], line=last_eval is row, env_steps=f"{row['env_steps']:,}",
+            cli.report(bar, done, row["seconds"], line="eval/true_return" in row, env_steps=f"{row['env_steps']:,}",
                        gw2=f"{row['gw2']:.4f}", pseudo_return=f"{row['pseudo_return']:.2f}",
                        eval_gw2=f"{last_eval.get('eval/gw2', float('nan')):.4f}",
                        true=f"{last_eval.get('eval/true_return', float('nan')):.1f}",
