@@ -109,3 +109,24 @@ def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     found = discovery(rows)
     assert (found["first_training_goal"], found["training_goal_iterations"]) == (2, 2)
     assert (found["first_eval_goal"], found["eval_goal_share"], found["evaluations"]) == (3, 0.5, 2)
+
+
+def test_seed_selection_copies_the_lowest_gw2_seed_over_the_highest_and_keeps_every_key():
+    import flax
+    import jax.numpy as jnp
+
+    selection = load_script("seed_selection")
+    gw2 = [0.3, 0.1, 0.5, 0.2]
+    assert selection.copy_sources(gw2, 1).tolist() == [0, 1, 1, 3]
+    assert selection.copy_sources(gw2, 2).tolist() == [1, 1, 1, 3]
+    assert selection.copy_sources(gw2, 10).tolist() == [1, 1, 1, 1]  # the best seed is never replaced
+
+    @flax.struct.dataclass
+    class State:
+        params: jnp.ndarray
+        key: jnp.ndarray
+
+    state = State(params=jnp.arange(8.0).reshape(4, 2), key=jnp.arange(4))
+    taken = selection.take_seeds(state, jnp.asarray(selection.copy_sources(gw2, 1)))
+    np.testing.assert_array_equal(taken.params, [[0, 1], [2, 3], [2, 3], [6, 7]])
+    np.testing.assert_array_equal(taken.key, [0, 1, 2, 3])
