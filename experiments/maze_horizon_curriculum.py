@@ -21,39 +21,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
-from gwil_jax import cli, demos, policy, run
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-
-def train(iteration, evaluate, state, n: int, eval_every: int, seeds: int, eval_key, log, phase: str,
-          horizon: int, t0: float):
-    """`n` compiled iterations of seed-stacked `state`, evaluated every `eval_every`; rows to `log`.
-
-    Rows are `gwil_jax.run`'s (every iteration: its training metrics, means over seeds; evaluations
-    also per seed) with the phase and its episode length (`horizon`) added; `seconds` counts from `t0`.
-    """
-    for i in range(1, n + 1):
-        t_iter = time.time()
-        state, metrics = iteration(state)
-        metrics = jax.device_get(metrics)
-        row = {"phase": phase, "horizon": horizon, **run.train_fields(state, metrics, time.time() - t0,
-                                                                       time.time() - t_iter)}
-        if i % eval_every == 0 or i == n:
-            ev = jax.device_get(evaluate(state, jax.random.split(jax.random.fold_in(eval_key, i), seeds)))
-            row.update(run.eval_fields(ev))
-            print(f"{phase} {row['iteration']:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
-                  f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
-                  f"goal={row['eval/terminated_per_seed']}", flush=True)
-        log.write(json.dumps(row) + "\n"), log.flush()
-    return state
+from experiments.loop import split_argv, train  # noqa: E402
+from gwil_jax import cli, demos, policy, run  # noqa: E402
 
 
 def save(out_dir: str, cfg, args, state) -> None:
@@ -64,7 +42,7 @@ def save(out_dir: str, cfg, args, state) -> None:
 
 def curriculum(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    ours, theirs = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+    ours, theirs = split_argv(argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--iterations", type=int, required=True, help="at the run config's own episode length")
     p.add_argument("--then-episode-length", type=int, required=True)
@@ -88,16 +66,16 @@ def curriculum(argv=None):
     eval_key = jax.random.PRNGKey(args.seed + 1)
     state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
     t0 = time.time()
-    state = train(iteration, evaluate, state, a.iterations, a.eval_every, args.seeds, eval_key, log, "first",
-                  first.episode_length, t0)
+    state = train(iteration, evaluate, state, a.iterations, a.eval_every, eval_key, log, t0, label="first ",
+                  fields={"phase": "first", "horizon": first.episode_length})
     save(os.path.join(a.out_dir, "first"), first, args, state)
 
     _, _, _, iteration, evaluate = run.compiled(then, demo_path, args.seeds)
     # An empty buffer (replay.init's zeros, position and size 0) and no reward statistics.
     state = state.replace(buffer=jax.tree.map(jnp.zeros_like, state.buffer),
                           reward_moments=jnp.zeros_like(state.reward_moments))
-    state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, args.seeds, eval_key, log, "then",
-                  then.episode_length, t0)
+    state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, eval_key, log, t0, label="then ",
+                  fields={"phase": "then", "horizon": then.episode_length})
     save(os.path.join(a.out_dir, "then"), then, args, state)
     log.close()
 

@@ -21,18 +21,16 @@ directory for `gwil_jax.policy.load` and `experiments/maze_paths.py`.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import os
 import sys
-import time
 
 import jax
 import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from gwil_jax import cli, demos, policy, run  # noqa: E402
+from experiments.loop import main_job_config, split_argv, train_and_save  # noqa: E402
+from gwil_jax import cli, demos, run  # noqa: E402
 
 
 def copy_sources(gw2_per_seed, replace: int) -> np.ndarray:
@@ -54,7 +52,7 @@ def take_seeds(state, sources):
 
 def select(argv=None):
     argv = sys.argv[1:] if argv is None else argv
-    ours, theirs = (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+    ours, theirs = split_argv(argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--iterations", type=cli.positive_int, required=True)
     p.add_argument("--eval-every", type=cli.positive_int, default=5)
@@ -67,40 +65,20 @@ def select(argv=None):
         p.error(f"--select-every must be 0 or a multiple of --eval-every ({a.eval_every}), got {a.select_every}")
     if os.path.exists(a.out_dir):
         p.error(f"{a.out_dir} exists; choose another")
-    try:
-        args = run.parse(theirs)
-        # config.json records the iterations run; the compiled step does not depend on them.
-        cfg = dataclasses.replace(run.config_from(args), num_iterations=a.iterations)
-        demo_path = run.demo_path_of(cfg, args)
-    except (cli.UsageError, ValueError) as e:
-        p.error(str(e))
+    args, cfg, demo_path = main_job_config(p, theirs, a.iterations)
     if a.select_every and args.seeds < 2:
         p.error("selection needs --seeds 2 or more")
     _, _, init, iteration, evaluate = run.compiled(cfg, demo_path, args.seeds)  # a bad demo stops here
-    os.makedirs(a.out_dir)
-    cli.write_config(a.out_dir, run.config_json(cfg, args))
-    log = open(os.path.join(a.out_dir, "metrics.jsonl"), "w")
-    eval_key = jax.random.PRNGKey(args.seed + 1)  # the main job's evaluation keys
-    state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
-    t0 = time.time()
-    for done in range(1, a.iterations + 1):
-        t_iter = time.time()
-        state, metrics = iteration(state)
-        row = run.train_fields(state, jax.device_get(metrics), time.time() - t0, time.time() - t_iter)
-        if done % a.eval_every == 0 or done in (1, a.iterations):
-            row.update(run.eval_fields(jax.device_get(evaluate(state, jax.random.split(
-                jax.random.fold_in(eval_key, done), args.seeds)))))
-            print(f"{done:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
-                  f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
-                  f"terminated={row['eval/terminated_per_seed']}", flush=True)
-            if a.select_every and done % a.select_every == 0 and done < a.iterations:
-                sources = copy_sources(row["eval/gw2_per_seed"], a.replace)
-                state = take_seeds(state, sources)
-                row["copied"] = sources.tolist()
-                print(f"     copied {row['copied']}", flush=True)
-        log.write(json.dumps(row) + "\n"), log.flush()
-    log.close()
-    policy.save(a.out_dir, state.agent.actor)
+
+    def selection(i, state, row):
+        if a.select_every and i % a.select_every == 0 and i < a.iterations:
+            sources = copy_sources(row["eval/gw2_per_seed"], a.replace)
+            row["copied"] = sources.tolist()
+            print(f"     copied {row['copied']}", flush=True)
+            return take_seeds(state, sources)
+        return state
+
+    train_and_save(a.out_dir, cfg, args, (init, iteration, evaluate), a.iterations, a.eval_every, selection)
 
 
 main = cli.main(select, errors=(demos.DemoError,))  # a bad demo or config: one line, exit 2

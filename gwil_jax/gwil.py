@@ -7,7 +7,8 @@ One jitted iteration (`make_gwil(cfg, demo).iteration`):
   3. solve GW against the expert for all episodes at once (`vmap(gw.solve)`), masked where an
      episode ended early;
   4. turn couplings into per-step pseudo-rewards (each subsampled step's reward is given to the
-     `subsample` steps it stands for), scale, add `external_reward_weight` × task reward;
+     `subsample` steps it stands for), scale, add `external_reward_weight` × task reward (and
+     `make_gwil`'s `extra_reward`, if given);
   5. insert the transitions into the device replay buffer and take the SAC updates.
 The task's true reward is only logged (and used if `external_reward_weight` > 0).
 """
@@ -268,9 +269,16 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     return jax.vmap(distances)(feats, mask), trajectory_measure(mask, cfg.measure)
 
 
-def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None) -> GWIL:
+def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None,
+              extra_reward: Optional[Callable] = None) -> GWIL:
     """`split_batch` (from `gwil_jax.sharding`) places arrays with a leading batch axis of
-    episodes or of SAC samples, to split them over devices; None keeps them where they are."""
+    episodes or of SAC samples, to split them over devices; None keeps them where they are.
+
+    `extra_reward(buffer, ep)`, if given, returns a reward (n, T) added to each step's scaled
+    pseudo-reward before insertion, from the replay `buffer` as it was before this iteration and
+    the new episodes `ep` (leaves (n, T, ...)): a reward of the agent's own making, such as a
+    novelty bonus (experiments/maze_novelty.py). Reading the task's reward there would make it
+    no longer imitation; `external_reward_weight` is the switch for that."""
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
     check_obs_dims(cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")  # now, not when traced
@@ -357,6 +365,10 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             count, _, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
             std = jnp.maximum(jnp.sqrt(m2 / jnp.maximum(count, 1.0)), 1e-8)
         reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
+        extra = {}
+        if extra_reward is not None:
+            bonus = extra_reward(state.buffer, ep) * alive
+            reward, extra = reward + bonus, {"extra_return": bonus.sum(1).mean()}
         buffer = replay.insert(state.buffer, transitions(ep, reward))
 
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
@@ -368,6 +380,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             "true_return": (ep["reward"] * alive).sum(1).mean(),
             "episode_length": alive.sum(1).mean(),
             "gw_marginal_error": out.marginal_error.max(),
+            **extra,
             **sac_metrics,
         }
         return GWILState(agent_state, buffer, key, state.iteration + 1, steps, moments), metrics

@@ -24,7 +24,7 @@ import json
 import os
 import sys
 import time
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import numpy as np
@@ -173,15 +173,17 @@ def config_from(args) -> GWILConfig:
 
 
 @functools.lru_cache(maxsize=4)
-def compiled(cfg: GWILConfig, demo_path: str, seeds: int = 1, devices: Optional[int] = None):
-    """The GWIL functions of a config, jitted and vmapped over seeds, laid out on `devices`."""
+def compiled(cfg: GWILConfig, demo_path: str, seeds: int = 1, devices: Optional[int] = None,
+             extra_reward: Optional[Callable] = None):
+    """The GWIL functions of a config, jitted and vmapped over seeds, laid out on `devices`
+    (`extra_reward`: `make_gwil`'s)."""
     try:
         layout = sharding.plan(devices, seeds, cfg.num_envs, cfg.num_eval_envs, cfg.sac.batch_size)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
     demo = demos.load(demo_path)
     try:
-        g = make_gwil(cfg, demo, split_batch=layout.split_batch())
+        g = make_gwil(cfg, demo, split_batch=layout.split_batch(), extra_reward=extra_reward)
     except ValueError as e:
         raise cli.UsageError(f"{demo_path}: {e}") from None
     return g, layout, layout.jit(jax.vmap(g.init)), layout.jit(jax.vmap(g.iteration)), layout.jit(jax.vmap(g.evaluate))

@@ -130,3 +130,64 @@ def test_seed_selection_copies_the_lowest_gw2_seed_over_the_highest_and_keeps_ev
     taken = selection.take_seeds(state, jnp.asarray(selection.copy_sources(gw2, 1)))
     np.testing.assert_array_equal(taken.params, [[0, 1], [2, 3], [2, 3], [6, 7]])
     np.testing.assert_array_equal(taken.key, [0, 1, 2, 3])
+
+
+def test_maze_novelty_bonus_counts_the_buffer_and_the_new_episodes_per_cell():
+    import jax.numpy as jnp
+
+    from envs import maze
+    from gwil_jax import replay
+
+    novelty = load_script("maze_novelty")
+    grid = 4
+    corners = jnp.array([[-maze.HALF, -maze.HALF], [maze.HALF, maze.HALF], [-0.05, 0.05], [0.3, -0.3]])
+    np.testing.assert_array_equal(novelty.cell_of(corners, grid), [0, 15, 6, 12])
+
+    def obs_at(xy):  # the maze's observation: velocity, position, goal
+        xy = np.asarray(xy, np.float32)
+        return np.concatenate([np.zeros_like(xy), xy, np.zeros_like(xy)], -1)
+
+    buffer = replay.init(10, 6, 2)  # 3 filled rows: two in cell 0, one in cell 15; 7 empty rows at (0, 0)
+    rows = obs_at([[-0.35, -0.35], [-0.3, -0.3], [0.35, 0.35]])
+    buffer = replay.insert(buffer, replay.Transition(rows, np.zeros((3, 2)), np.zeros(3), np.ones(3), rows,
+                                                     np.ones(3)))
+    np.testing.assert_array_equal(np.asarray(novelty.visit_counts(buffer, grid))[[0, 15, 10]], [2, 1, 0])
+    # One episode: cell 0, cell 15, cell 10 twice, then a step after its end in cell 10.
+    ep = {"obs": jnp.asarray(obs_at([[[-0.35, -0.35], [0.35, 0.35], [0.1, 0.1], [0.1, 0.1], [0.1, 0.1]]])),
+          "alive": jnp.array([[1.0, 1.0, 1.0, 1.0, 0.0]])}
+    beta = 2.0
+    counts = np.array([3, 2, 2, 2, 2])  # the buffer's and the episode's own steps before its end
+    np.testing.assert_allclose(novelty.novelty_bonus(beta, grid)(buffer, ep)[0], beta * (counts ** -0.5 - 1),
+                               rtol=1e-6)
+
+
+def test_experiment_loop_evaluates_on_schedule_and_lets_a_hook_change_the_state(tmp_path):
+    import collections
+
+    loop = load_script("loop")
+    State = collections.namedtuple("State", "iteration env_steps value")
+
+    def iteration(state):
+        return State(state.iteration + 1, state.env_steps + 10, state.value), {"gw2": state.value * 0.5}
+
+    def evaluate(state, keys):
+        assert keys.shape[0] == 2
+        return {"eval/gw2": state.value, "eval/terminated": np.zeros(2)}
+
+    def halve(i, state, row):
+        row["halved"] = i
+        return state._replace(value=state.value / 2)
+
+    assert loop.split_argv(["--a", "1", "--", "--pair", "x"]) == (["--a", "1"], ["--pair", "x"])
+    assert loop.split_argv(["--a"]) == (["--a"], [])
+    log_path = tmp_path / "metrics.jsonl"
+    with open(log_path, "w") as log:
+        state = loop.train(iteration, evaluate, State(np.zeros(2, int), np.zeros(2, int), np.array([4.0, 8.0])), 7,
+                           3, np.zeros(2, np.uint32), log, 0.0, fields={"phase": "p"}, first_eval=True,
+                           on_eval=halve)
+    rows = [json.loads(line) for line in log_path.read_text().splitlines()]
+    assert [r["iteration"] for r in rows] == list(range(1, 8)) and rows[-1]["env_steps"] == 140
+    assert [r["iteration"] for r in rows if "eval/gw2" in r] == [1, 3, 6, 7]
+    assert [r.get("halved") for r in rows] == [1, None, 3, None, None, 6, 7]
+    assert list(rows[0])[0] == "phase" and rows[3]["gw2"] == 0.75  # half the mean of [1, 2], halved twice
+    np.testing.assert_allclose(state.value, [0.25, 0.5])

@@ -301,6 +301,27 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
         GWILConfig(step_reward="mean")
 
 
+def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_is_inserted(demo_path):
+    """`make_gwil`'s extra_reward: called with the buffer as it was before the iteration's episodes,
+    its reward is added to their scaled pseudo-rewards (≤ 0) and logged as `extra_return`."""
+    from gwil_jax import sac
+    from gwil_jax.gwil import make_gwil
+
+    n, T = 2, 12
+    cfg = GWILConfig(num_envs=n, episode_length=T, subsample=2, replay_capacity=100, updates_per_iteration=1,
+                     sac=sac.SACConfig(batch_size=8, hidden=(8,)))
+    extra = lambda buffer, ep: jnp.full(ep["alive"].shape, 1000.0) - buffer.size  # noqa: E731
+    g = make_gwil(cfg, demos.load(demo_path), extra_reward=extra)
+    step = jax.jit(g.iteration)
+    state, first = step(g.init(jax.random.PRNGKey(0)))
+    state, second = step(state)
+    reward = np.asarray(state.buffer.data.reward[: 2 * n * T]).reshape(2, n * T)
+    bonus = np.array([[1000.0], [1000.0 - n * T]])  # cartpole never ends early
+    assert np.all(reward <= bonus + 1e-4) and np.all(reward > bonus - 50)
+    np.testing.assert_allclose([first["extra_return"], second["extra_return"]], bonus[:, 0] * T)
+    assert "extra_return" not in jax.eval_shape(make_gwil(cfg, demos.load(demo_path)).iteration, state)[1]
+
+
 def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_path, tmp_path):
     """With observe_time, SAC's transitions carry t / T (next: (t + 1) / T) after the task's obs,
     the last step does not bootstrap, and the saved policy asks for the step and sees it."""

@@ -1,0 +1,82 @@
+"""The training loop the maze experiments share, and their command-line split.
+
+`train` runs compiled GWIL iterations of seed-stacked state (`gwil_jax.run.compiled`'s), logs
+`gwil_jax.run`'s rows (every iteration: training metrics as means over seeds; evaluations also per
+seed) and evaluates the deterministic policies every few iterations with the main job's keys.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from typing import Callable, Optional
+
+import jax
+import numpy as np
+
+from gwil_jax import cli, policy, run
+
+
+def split_argv(argv: list) -> tuple:
+    """(the script's own flags, the main job's: those after `--`)."""
+    return (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+
+
+def main_job_config(parser, argv: list, iterations: int):
+    """(args, config, demo path) of the main job's flags `argv`, the config recording `iterations`
+    as its num_iterations (the compiled step does not depend on them); bad flags end in
+    `parser.error`: one line, exit 2."""
+    try:
+        args = run.parse(argv)
+        cfg = dataclasses.replace(run.config_from(args), num_iterations=iterations)
+        return args, cfg, run.demo_path_of(cfg, args)
+    except (cli.UsageError, ValueError) as e:
+        parser.error(str(e))
+
+
+def train_and_save(out_dir: str, cfg, args, compiled: tuple, iterations: int, eval_every: int,
+                   on_eval: Callable) -> None:
+    """Make `out_dir` (it must not exist), train `args.seeds` seeds from the main job's keys with
+    `compiled` (`run.compiled`'s init, iteration, evaluate) for `iterations`, evaluating after the
+    first too, and write config.json, metrics.jsonl and the policies there."""
+    init, iteration, evaluate = compiled
+    os.makedirs(out_dir)
+    cli.write_config(out_dir, run.config_json(cfg, args))
+    state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
+    eval_key = jax.random.PRNGKey(args.seed + 1)  # the main job's evaluation keys
+    with open(os.path.join(out_dir, "metrics.jsonl"), "w") as log:
+        state = train(iteration, evaluate, state, iterations, eval_every, eval_key, log, time.time(),
+                      first_eval=True, on_eval=on_eval)
+    policy.save(out_dir, state.agent.actor)
+
+
+def train(iteration, evaluate, state, iterations: int, eval_every: int, eval_key, log, t0: float, *,
+          fields: Optional[dict] = None, first_eval: bool = False, on_eval: Optional[Callable] = None,
+          label: str = ""):
+    """`iterations` compiled iterations of seed-stacked `state`; returns the state after them.
+
+    Evaluates after every `eval_every`-th iteration, the last, and the first if `first_eval`, with
+    the keys split from `fold_in(eval_key, i)`, i counting from 1 in this call. A row has `fields`
+    first, then `run.train_fields`, `run.eval_fields` where evaluated, and what
+    `on_eval(i, state, row) -> state` adds to it (it may also change the state); it goes to `log`
+    (a text file, one JSON row per line). `seconds` counts from `t0`; `label` starts printed lines.
+    """
+    seeds = np.asarray(state.iteration).shape[0]
+    for i in range(1, iterations + 1):
+        t_iter = time.time()
+        state, metrics = iteration(state)
+        row = {**(fields or {}),
+               **run.train_fields(state, jax.device_get(metrics), time.time() - t0, time.time() - t_iter)}
+        if i % eval_every == 0 or i == iterations or (first_eval and i == 1):
+            keys = jax.random.split(jax.random.fold_in(eval_key, i), seeds)
+            row.update(run.eval_fields(jax.device_get(evaluate(state, keys))))
+            print(f"{label}{row['iteration']:4d} ({row['seconds']:.0f} s): gw2={row['gw2']:.4f} "
+                  f"eval gw2={np.round(row['eval/gw2_per_seed'], 4).tolist()} "
+                  f"goal={row['eval/terminated_per_seed']}", flush=True)
+            if on_eval is not None:
+                state = on_eval(i, state, row)
+        log.write(json.dumps(row) + "\n")
+        log.flush()
+    return state
