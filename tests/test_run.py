@@ -308,15 +308,16 @@ def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_
     from gwil_jax.gwil import make_gwil
 
     n, T = 2, 12
-    cfg = GWILConfig(num_envs=n, episode_length=T, subsample=2, replay_capacity=100, updates_per_iteration=1,
-                     sac=sac.SACConfig(batch_size=8, hidden=(8,)))
+    # The pendulum as the agent too: its iteration compiles in half the cartpole's time.
+    cfg = GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
+                     updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)))
     extra = lambda buffer, ep: jnp.full(ep["alive"].shape, 1000.0) - buffer.size  # noqa: E731
     g = make_gwil(cfg, demos.load(demo_path), extra_reward=extra)
     step = jax.jit(g.iteration)
     state, first = step(g.init(jax.random.PRNGKey(0)))
     state, second = step(state)
     reward = np.asarray(state.buffer.data.reward[: 2 * n * T]).reshape(2, n * T)
-    bonus = np.array([[1000.0], [1000.0 - n * T]])  # cartpole never ends early
+    bonus = np.array([[1000.0], [1000.0 - n * T]])  # the pendulum never ends early
     assert np.all(reward <= bonus + 1e-4) and np.all(reward > bonus - 50)
     np.testing.assert_allclose([first["extra_return"], second["extra_return"]], bonus[:, 0] * T)
     assert "extra_return" not in jax.eval_shape(make_gwil(cfg, demos.load(demo_path)).iteration, state)[1]
