@@ -1,8 +1,8 @@
 """Does a count-based novelty bonus get SAC's maze seeds to the goal?
 
 The maze's objective has its optimum at the goal (the demo's own actions, reflected, score
-GW² = 0), yet in 49 of 53 shipped maze runs whose evaluations never reached it no training
-episode did either (experiments/maze_goal_discovery.py): SAC's episodes do not find it, and
+GW² = 0), yet in 49 of the 53 maze runs shipped before this script whose evaluations never reached
+it no training episode did either (experiments/maze_goal_discovery.py): SAC's episodes do not find it, and
 what it does not see it cannot learn. This adds to each step's scaled pseudo-reward (the main
 job's) a bonus of the agent's own making,
 
