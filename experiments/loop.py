@@ -36,20 +36,27 @@ def main_job_config(parser, argv: list, iterations: int):
         parser.error(str(e))
 
 
+def save_policies(out_dir: str, cfg, args, state) -> None:
+    """Write config.json and the seeds' policies of `state` into `out_dir` (made if missing): a
+    policy directory for `gwil_jax.policy.load` and `experiments/maze_paths.py`."""
+    os.makedirs(out_dir, exist_ok=True)
+    cli.write_config(out_dir, run.config_json(cfg, args))
+    policy.save(out_dir, state.agent.actor)
+
+
 def train_and_save(out_dir: str, cfg, args, compiled: tuple, iterations: int, eval_every: int,
                    on_eval: Callable) -> None:
     """Make `out_dir` (it must not exist), train `args.seeds` seeds from the main job's keys with
     `compiled` (`run.compiled`'s init, iteration, evaluate) for `iterations`, evaluating after the
-    first too, and write config.json, metrics.jsonl and the policies there."""
+    first too, and write metrics.jsonl, then config.json and the policies there."""
     init, iteration, evaluate = compiled
     os.makedirs(out_dir)
-    cli.write_config(out_dir, run.config_json(cfg, args))
     state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
     eval_key = jax.random.PRNGKey(args.seed + 1)  # the main job's evaluation keys
     with open(os.path.join(out_dir, "metrics.jsonl"), "w") as log:
         state = train(iteration, evaluate, state, iterations, eval_every, eval_key, log, time.time(),
                       first_eval=True, on_eval=on_eval)
-    policy.save(out_dir, state.agent.actor)
+    save_policies(out_dir, cfg, args, state)
 
 
 def train(iteration, evaluate, state, iterations: int, eval_every: int, eval_key, log, t0: float, *,

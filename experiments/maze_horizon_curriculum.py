@@ -30,35 +30,25 @@ import jax.numpy as jnp
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from experiments.loop import split_argv, train  # noqa: E402
-from gwil_jax import cli, demos, policy, run  # noqa: E402
-
-
-def save(out_dir: str, cfg, args, state) -> None:
-    os.makedirs(out_dir)
-    cli.write_config(out_dir, run.config_json(cfg, args))
-    policy.save(out_dir, state.agent.actor)
+from experiments.loop import main_job_config, save_policies, split_argv, train  # noqa: E402
+from gwil_jax import cli, demos, run  # noqa: E402
 
 
 def curriculum(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     ours, theirs = split_argv(argv)
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--iterations", type=int, required=True, help="at the run config's own episode length")
-    p.add_argument("--then-episode-length", type=int, required=True)
-    p.add_argument("--then-iterations", type=int, required=True)
-    p.add_argument("--eval-every", type=int, default=10)
+    p.add_argument("--iterations", type=cli.positive_int, required=True,
+                   help="at the run config's own episode length")
+    p.add_argument("--then-episode-length", type=cli.positive_int, required=True)
+    p.add_argument("--then-iterations", type=cli.positive_int, required=True)
+    p.add_argument("--eval-every", type=cli.positive_int, default=10)
     p.add_argument("--out-dir", required=True)
     a = p.parse_args(ours)
     if os.path.exists(a.out_dir):
         p.error(f"{a.out_dir} exists; choose another")
-    try:
-        args = run.parse(theirs)
-        first = run.config_from(args)
-        then = dataclasses.replace(first, episode_length=a.then_episode_length)
-        demo_path = run.demo_path_of(first, args)
-    except (cli.UsageError, ValueError) as e:
-        p.error(str(e))
+    args, first, demo_path = main_job_config(p, theirs, a.iterations)
+    then = dataclasses.replace(first, episode_length=a.then_episode_length, num_iterations=a.then_iterations)
     # This loads the demo: a bad one stops here, before OUT_DIR is made.
     _, _, init, iteration, evaluate = run.compiled(first, demo_path, args.seeds)
     os.makedirs(a.out_dir)
@@ -68,7 +58,7 @@ def curriculum(argv=None):
     t0 = time.time()
     state = train(iteration, evaluate, state, a.iterations, a.eval_every, eval_key, log, t0, label="first ",
                   fields={"phase": "first", "horizon": first.episode_length})
-    save(os.path.join(a.out_dir, "first"), first, args, state)
+    save_policies(os.path.join(a.out_dir, "first"), first, args, state)
 
     _, _, _, iteration, evaluate = run.compiled(then, demo_path, args.seeds)
     # An empty buffer (replay.init's zeros, position and size 0) and no reward statistics.
@@ -76,7 +66,7 @@ def curriculum(argv=None):
                           reward_moments=jnp.zeros_like(state.reward_moments))
     state = train(iteration, evaluate, state, a.then_iterations, a.eval_every, eval_key, log, t0, label="then ",
                   fields={"phase": "then", "horizon": then.episode_length})
-    save(os.path.join(a.out_dir, "then"), then, args, state)
+    save_policies(os.path.join(a.out_dir, "then"), then, args, state)
     log.close()
 
 

@@ -8,15 +8,20 @@ job's) a bonus of the agent's own making,
 
     β · (1 / √N − 1)  ∈ (−β, 0],
 
-N being how many steps of this seed's replay buffer (before the iteration) and of its new
-episodes lie in the step's cell of a G × G grid over the arena's positions (`envs.maze.HALF`).
-Steps in rarely visited cells then cost little and those on the beaten path up to β more. It is
-never positive, so that, like the pseudo-rewards, ending an episode never loses reward. It reads
-the agent's positions only: no goal, no true reward. `--bonus 0` is the control (the main job's
-iteration). Flags after `--` are the main job's.
+N being how many steps lie in the step's cell of a G × G grid over the arena's positions
+(`envs.maze.HALF`). `--count buffer` counts this seed's replay buffer (before the iteration) and its
+new episodes: steps in rarely visited cells cost little and those on the beaten path up to β more,
+a signal that fades as the buffer fills. `--count episode` counts the step's own episode only: a
+path that crosses each cell once pays nothing and one that rests pays almost β a step, a pressure
+to cover ground that stays the same all through training. Either is never positive, so that, like
+the pseudo-rewards, ending an episode never loses reward. It reads the agent's positions only: no
+goal, no true reward. `--bonus 0` is the control (the main job's iteration). Flags after `--` are
+the main job's.
 
     python experiments/maze_novelty.py --bonus 1 --iterations 150 --out-dir runs/novelty \\
         -- --pair maze_reflected --preset cpu --seeds 2
+    python experiments/maze_novelty.py --bonus 0.3 --count episode --iterations 150 \\
+        --out-dir runs/novelty-episode -- --pair maze_reflected --preset cpu --seeds 2
 
 Writes OUT_DIR/metrics.jsonl (`gwil_jax.run`'s rows, every iteration, `extra_return` the mean
 bonus an episode earned; an evaluation's row also has `visited_cells_per_seed`: the grid cells
@@ -56,13 +61,25 @@ def visit_counts(buffer, grid: int) -> jax.Array:
     return jax.ops.segment_sum(filled, cell_of(buffer.data.obs[:, POSITION_DIMS], grid), grid * grid)
 
 
-def novelty_bonus(beta: float, grid: int):
+COUNTS = ("buffer", "episode")
+
+
+def novelty_bonus(beta: float, grid: int, count: str = "buffer"):
     """`make_gwil`'s extra_reward: (buffer, ep) -> (n, T) β (1/√N − 1), N the visits of each
-    step's cell over the buffer and the episodes' own steps before their end (`ep["alive"]`)."""
+    step's cell by the steps before their episode's end (`ep["alive"]`): those of all n episodes
+    and the buffer's (count "buffer"), or those of the step's own episode (count "episode")."""
+    if count not in COUNTS:
+        raise ValueError(f"count must be one of {COUNTS}, got {count!r}")
+
     def bonus(buffer, ep):
         cells = cell_of(ep["obs"][..., POSITION_DIMS], grid)  # (n, T)
-        counts = visit_counts(buffer, grid) + jax.ops.segment_sum(ep["alive"].ravel(), cells.ravel(), grid * grid)
-        return beta * (jax.lax.rsqrt(jnp.maximum(counts[cells], 1.0)) - 1.0)
+        if count == "episode":
+            own = jax.vmap(lambda c, alive: jax.ops.segment_sum(alive, c, grid * grid))(cells, ep["alive"])
+            visits = jnp.take_along_axis(own, cells, axis=1)
+        else:
+            counts = visit_counts(buffer, grid) + jax.ops.segment_sum(ep["alive"].ravel(), cells.ravel(), grid * grid)
+            visits = counts[cells]
+        return beta * (jax.lax.rsqrt(jnp.maximum(visits, 1.0)) - 1.0)
     return bonus
 
 
@@ -72,6 +89,8 @@ def novelty(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--bonus", type=float, required=True, help="β, in units of the scaled pseudo-rewards; 0: none")
     p.add_argument("--grid", type=cli.positive_int, default=16, help="cells per side over the arena")
+    p.add_argument("--count", choices=COUNTS, default="buffer",
+                   help="whose steps N counts: the replay buffer's and the iteration's, or the step's own episode's")
     p.add_argument("--iterations", type=cli.positive_int, required=True)
     p.add_argument("--eval-every", type=cli.positive_int, default=5)
     p.add_argument("--out-dir", required=True)
@@ -83,7 +102,7 @@ def novelty(argv=None):
     args, cfg, demo_path = main_job_config(p, theirs, a.iterations)
     if not cfg.agent_env.startswith("point_mass_maze"):
         p.error(f"the bonus counts maze positions; the agent task is {cfg.agent_env}")
-    extra = novelty_bonus(a.bonus, a.grid) if a.bonus > 0 else None
+    extra = novelty_bonus(a.bonus, a.grid, a.count) if a.bonus > 0 else None
     # This loads the demo: a bad one stops here, before OUT_DIR is made.
     _, _, init, iteration, evaluate = run.compiled(cfg, demo_path, args.seeds, extra_reward=extra)
     visited = jax.jit(jax.vmap(lambda buffer: jnp.sum(visit_counts(buffer, a.grid) > 0)))

@@ -159,6 +159,14 @@ def test_maze_novelty_bonus_counts_the_buffer_and_the_new_episodes_per_cell():
     counts = np.array([3, 2, 2, 2, 2])  # the buffer's and the episode's own steps before its end
     np.testing.assert_allclose(novelty.novelty_bonus(beta, grid)(buffer, ep)[0], beta * (counts ** -0.5 - 1),
                                rtol=1e-6)
+    # Counting each episode's own steps: a second episode rests in cell 10 and leaves the first's counts alone.
+    two = {"obs": jnp.concatenate([ep["obs"], jnp.asarray(obs_at([[[0.1, 0.1]] * 5]))]),
+           "alive": jnp.concatenate([ep["alive"], jnp.ones((1, 5))])}
+    own = np.array([[1, 1, 2, 2, 2], [5, 5, 5, 5, 5]])
+    np.testing.assert_allclose(novelty.novelty_bonus(beta, grid, "episode")(buffer, two), beta * (own ** -0.5 - 1),
+                               rtol=1e-6)
+    with pytest.raises(ValueError, match="count must be one of"):
+        novelty.novelty_bonus(beta, grid, "seed")
 
 
 def test_experiment_loop_evaluates_on_schedule_and_lets_a_hook_change_the_state(tmp_path):
