@@ -19,6 +19,7 @@ import dataclasses
 import math
 from typing import Callable, Dict, NamedTuple, Optional, Tuple
 
+import chex
 import flax
 import jax
 import jax.numpy as jnp
@@ -367,7 +368,9 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
         extra = {}
         if extra_reward is not None:
-            bonus = extra_reward(state.buffer, ep) * alive
+            bonus = extra_reward(state.buffer, ep)
+            chex.assert_shape(bonus, alive.shape)  # a (n,) or scalar bonus would broadcast silently
+            bonus = bonus * alive
             reward, extra = reward + bonus, {"extra_return": bonus.sum(1).mean()}
         buffer = replay.insert(state.buffer, transitions(ep, reward))
 

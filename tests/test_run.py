@@ -321,6 +321,9 @@ def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_
     assert np.all(reward <= bonus + 1e-4) and np.all(reward > bonus - 50)
     np.testing.assert_allclose([first["extra_return"], second["extra_return"]], bonus[:, 0] * T)
     assert "extra_return" not in jax.eval_shape(make_gwil(cfg, demos.load(demo_path)).iteration, state)[1]
+    per_episode = make_gwil(cfg, demos.load(demo_path), extra_reward=lambda buffer, ep: ep["alive"].sum(1))
+    with pytest.raises(AssertionError, match="shape"):
+        jax.eval_shape(per_episode.iteration, state)
 
 
 def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_path, tmp_path):
