@@ -98,17 +98,26 @@ def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
     # The README's claim: no run whose evaluations never reached the goal had a training episode reach it.
     never = [run for run in table.values() if run["first_eval_goal"] is None]
     assert never and all(run["first_training_goal"] is None for run in never)
+    # And its tally of seeds at the goal in an evaluation, on the 2-core CPU and on GPUs (H100, H200).
+    for device, tally in (("-cpu-", (3, 102)), ("-h", (1, 62))):
+        runs = [run for name, run in table.items() if name.startswith("gwil-maze_reflected" + device)]
+        assert (sum(r["seeds_at_goal"] for r in runs), sum(r["seeds"] for r in runs)) == tally, device
 
 
 def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     discovery = load_script("maze_goal_discovery").discovery
-    rows = [{"iteration": 1, "episode_length": 300.0, "eval/terminated": 0.0},
+    rows = [{"iteration": 1, "episode_length": 300.0, "eval/terminated": 0.0, "eval/terminated_per_seed": [0, 0, 0]},
             {"iteration": 2, "episode_length": 290.0},  # an episode ended early: in the goal
-            {"iteration": 3, "episode_length": 300.0, "eval/terminated": 0.25},
-            {"iteration": 4, "episode_length": 390.0, "horizon": 400}]  # a longer horizon's phase
+            {"iteration": 3, "episode_length": 300.0, "eval/terminated": 0.25,
+             "eval/terminated_per_seed": [0, 0.75, 0]},
+            {"iteration": 4, "episode_length": 390.0, "horizon": 400,  # a longer horizon's phase
+             "eval/terminated": 0.0, "eval/terminated_per_seed": [0, 0, 0]}]
     found = discovery(rows)
     assert (found["first_training_goal"], found["training_goal_iterations"]) == (2, 2)
-    assert (found["first_eval_goal"], found["eval_goal_share"], found["evaluations"]) == (3, 0.5, 2)
+    assert (found["first_eval_goal"], found["eval_goal_share"], found["evaluations"]) == (3, 1 / 3, 3)
+    assert (found["seeds_at_goal"], found["seeds"]) == (1, 3)  # seed 1 arrived once, then lost it
+    no_seeds = discovery([{k: v for k, v in r.items() if k != "eval/terminated_per_seed"} for r in rows])
+    assert (no_seeds["seeds_at_goal"], no_seeds["seeds"]) == (None, None)
 
 
 def test_seed_selection_copies_the_lowest_gw2_seed_over_the_highest_and_keeps_every_key():
