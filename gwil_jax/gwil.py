@@ -100,10 +100,13 @@ class GWILConfig:
     step_reward: str = "distortion"
     # How pseudo-rewards are scaled when inserted: divided by the std of every pseudo-reward
     # inserted so far ("buffer": the scale settles, so old and new transitions agree), or of the
-    # iteration's own valid steps ("batch"); "none": raw. Never centred: they stay ≤ 0, so that
-    # ending an episode never loses reward (with a mean subtracted, steps better than average pay
-    # > 0 and an agent learns to avoid the maze's goal to go on collecting them).
+    # iteration's own valid steps ("batch"); "none": raw. Not centred by default: they stay ≤ 0, so
+    # that ending an episode never loses reward (with a mean subtracted, steps better than average
+    # pay > 0 and an agent learns to avoid the maze's goal to go on collecting them).
     normalize: str = "buffer"
+    # Subtract the same statistics' mean as well: the z-score of the paper's code. Meant for tasks
+    # that never end early (all here but the mazes): see `normalize`.
+    center_rewards: bool = False
     external_reward_weight: float = 0.0
     # Append the episode's elapsed fraction t / T to what SAC observes (not to GW's features), and
     # end the return at the horizon. A step's pseudo-reward depends on where in the episode it
@@ -136,6 +139,8 @@ class GWILConfig:
             raise ValueError(f"step_reward must be one of {STEP_REWARDS}, not {self.step_reward!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
+        if self.center_rewards and self.normalize == "none":
+            raise ValueError("center_rewards needs normalize 'buffer' or 'batch': their mean is what is subtracted")
         for name in ("expert_obs_dims", "agent_obs_dims"):
             dims = getattr(self, name)
             if dims is not None and (not dims or len(set(dims)) != len(dims) or min(dims) < 0):
@@ -361,11 +366,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         alive = ep["alive"]
         moments = merge_moments(state.reward_moments, pseudo, alive)
         if cfg.normalize == "none":
-            std = 1.0
+            mean, std = 0.0, 1.0
         else:
-            count, _, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
+            count, mean, m2 = moments if cfg.normalize == "buffer" else merge_moments(jnp.zeros(3), pseudo, alive)
             std = jnp.maximum(jnp.sqrt(m2 / jnp.maximum(count, 1.0)), 1e-8)
-        reward = pseudo / std * alive + cfg.external_reward_weight * ep["reward"]
+            mean = mean if cfg.center_rewards else 0.0
+        reward = (pseudo - mean) / std * alive + cfg.external_reward_weight * ep["reward"]
         extra = {}
         if extra_reward is not None:
             bonus = extra_reward(state.buffer, ep)

@@ -112,7 +112,10 @@ def parse(argv):
                         "whatever the episode's length) or its share of -GW² (the paper's: Σ_j r_j = -GW²)")
     p.add_argument("--normalize", choices=["buffer", "batch", "none"],
                    help="divide pseudo-rewards by the std of all inserted so far (default) or of the batch, "
-                        "or not at all; never centred")
+                        "or not at all; never centred unless --center-rewards")
+    p.add_argument("--center-rewards", action=argparse.BooleanOptionalAction,
+                   help="subtract the same statistics' mean too: the paper code's z-score (default: off; for tasks "
+                        "that never end early, since steps better than the mean then pay > 0 and ending loses them)")
     p.add_argument("--external-reward-weight", type=float, help="weight of the agent task's own reward")
     p.add_argument("--observe-time", action=argparse.BooleanOptionalAction,
                    help="SAC also observes the episode's elapsed fraction t / T (GW's features do not)")
@@ -158,6 +161,7 @@ def config_from(args) -> GWILConfig:
                         ("agent_obs_dims", "agent_obs_dims"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
+                        ("center_rewards", "center_rewards"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
                         ("time_feature", "time_feature"), ("gw_coarsen", "gw_coarsen"),

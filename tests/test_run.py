@@ -326,6 +326,24 @@ def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_
         jax.eval_shape(per_episode.iteration, state)
 
 
+def test_center_rewards_inserts_the_z_scores_of_the_pseudo_rewards(demo_path):
+    """With center_rewards (the paper code's z-score) the inserted rewards of an iteration whose
+    scale is its own batch have mean 0 and std 1; without a scale there is no mean to subtract."""
+    from gwil_jax import sac
+    from gwil_jax.gwil import make_gwil
+
+    n, T = 2, 12
+    cfg = GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
+                     updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)),
+                     normalize="batch", center_rewards=True)
+    g = make_gwil(cfg, demos.load(demo_path))
+    state, _ = jax.jit(g.iteration)(g.init(jax.random.PRNGKey(0)))
+    reward = np.asarray(state.buffer.data.reward[: n * T])  # the pendulum never ends early: all valid
+    np.testing.assert_allclose([reward.mean(), reward.std()], [0.0, 1.0], atol=1e-4)
+    with pytest.raises(ValueError, match="center_rewards needs normalize"):
+        GWILConfig(normalize="none", center_rewards=True)
+
+
 def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_path, tmp_path):
     """With observe_time, SAC's transitions carry t / T (next: (t + 1) / T) after the task's obs,
     the last step does not bootstrap, and the saved policy asks for the step and sees it."""
