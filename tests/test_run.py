@@ -301,16 +301,22 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
         GWILConfig(step_reward="mean")
 
 
+def pendulum_agent_config(n: int, T: int, **overrides) -> GWILConfig:
+    """A GWIL iteration of n pendulum episodes of T steps, one SAC update of a tiny network: the
+    pendulum as the agent too, since its iteration compiles in half the cartpole's time."""
+    from gwil_jax import sac
+
+    return GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
+                      updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)), **overrides)
+
+
 def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_is_inserted(demo_path):
     """`make_gwil`'s extra_reward: called with the buffer as it was before the iteration's episodes,
     its reward is added to their scaled pseudo-rewards (≤ 0) and logged as `extra_return`."""
-    from gwil_jax import sac
     from gwil_jax.gwil import make_gwil
 
     n, T = 2, 12
-    # The pendulum as the agent too: its iteration compiles in half the cartpole's time.
-    cfg = GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
-                     updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)))
+    cfg = pendulum_agent_config(n, T)
     extra = lambda buffer, ep: jnp.full(ep["alive"].shape, 1000.0) - buffer.size  # noqa: E731
     g = make_gwil(cfg, demos.load(demo_path), extra_reward=extra)
     step = jax.jit(g.iteration)
@@ -329,13 +335,10 @@ def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_
 def test_center_rewards_inserts_the_z_scores_of_the_pseudo_rewards(demo_path):
     """With center_rewards (the paper code's z-score) the inserted rewards of an iteration whose
     scale is its own batch have mean 0 and std 1; without a scale there is no mean to subtract."""
-    from gwil_jax import sac
     from gwil_jax.gwil import make_gwil
 
     n, T = 2, 12
-    cfg = GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
-                     updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)),
-                     normalize="batch", center_rewards=True)
+    cfg = pendulum_agent_config(n, T, normalize="batch", center_rewards=True)
     g = make_gwil(cfg, demos.load(demo_path))
     state, _ = jax.jit(g.iteration)(g.init(jax.random.PRNGKey(0)))
     reward = np.asarray(state.buffer.data.reward[: n * T])  # the pendulum never ends early: all valid
