@@ -83,7 +83,7 @@ def main(argv=None):
         polished = gw.solve(Ce[i], Ca[i], **COARSE)
         # The coarse plan itself (the solve before spreading), for the band.
         mass = jnp.full((Ce.shape[1],), 1.0 / Ce.shape[1])
-        (Ce_c, a_c, _), (Ca_c, b_c, _) = gw._blocks(Ce[i], mass, k), gw._blocks(Ca[i], mass, k)
+        (Ce_c, a_c, _, _), (Ca_c, b_c, _, _) = gw._blocks(Ce[i], mass, k), gw._blocks(Ca[i], mass, k)
         coarse = gw.solve(Ce_c, Ca_c, a=a_c, b=b_c, polish=False,
                           **{key: v for key, v in COARSE.items() if key != "coarsen"})
         full = frank_wolfe_exact(Ce[i], Ca[i], out.coupling, args.steps)

@@ -11,6 +11,9 @@ Notation (square loss, symmetric cost matrices):
   GW²(T) = Σ_{i,i',j,j'} (C_e[i,i'] - C_a[j,j'])² T[i,j] T[i',j']
          = <const, T> - 2 <C_e T C_a, T>,   const = (C_e²) p 1ᵀ + 1 ((C_a²) q)ᵀ
 (Peyré, Cuturi & Solomon 2016, Prop. 1), so a gradient costs two matrix products.
+With a linear cost L (n × m), `solve` minimises the fused objective GW²(T) + <L, T>
+(fused GW, Vayer et al. 2019); `time_alignment_cost` is the L that charges matching steps at
+different elapsed fractions of their trajectories.
 """
 
 from __future__ import annotations
@@ -30,13 +33,15 @@ class GWOutput(NamedTuple):
 
     Attributes:
       coupling: (n, m) transport plan; rows sum to `a`, columns to `b`.
-      cost: () GW² objective of `coupling` under the square loss.
+      cost: () objective of `coupling`: GW² under the square loss, plus `linear_term` (so GW²
+        is cost - linear_term).
       n_iters: () int32, outer iterations run before the stopping rule froze the problem.
       rel_change: () relative change of the cost at the last outer iteration run.
       gap: () Frank-Wolfe gap <∇GW²/2, T - P> at the last iteration run (for `cg`; an
         upper bound on the suboptimality of a convex problem, a stationarity measure here).
       marginal_error: () max |T 1 - a| + max |Tᵀ 1 - b| of the returned coupling.
       converged: () bool, the stopping rule fired before the iteration budget ran out.
+      linear_term: () <linear_cost, coupling> of a fused `solve`; 0 without a linear cost.
     """
 
     coupling: jax.Array
@@ -46,6 +51,7 @@ class GWOutput(NamedTuple):
     gap: jax.Array
     marginal_error: jax.Array
     converged: jax.Array
+    linear_term: jax.Array
 
 
 def pairwise_distances(x: jax.Array, mask: Optional[jax.Array] = None,
@@ -109,6 +115,27 @@ def _sandwich(C_e, T, C_a, precision):
 def gw_cost(C_e: jax.Array, C_a: jax.Array, coupling: jax.Array) -> jax.Array:
     """GW² of `coupling` (n × m) under the square loss, in full float32 precision."""
     return _cost_given(C_e, C_a, coupling, _sandwich(C_e, coupling, C_a, lax.Precision.HIGHEST))
+
+
+def linear_part(linear_cost: Optional[jax.Array], coupling: jax.Array) -> jax.Array:
+    """() <linear_cost, coupling>, 0 if linear_cost is None."""
+    return jnp.zeros((), jnp.float32) if linear_cost is None else jnp.sum(linear_cost * coupling)
+
+
+def time_alignment_cost(a: jax.Array, b: jax.Array) -> jax.Array:
+    """(n, m) squared difference of elapsed fractions, (s_i - u_j)², between the steps of two
+    trajectories with masses a (n,) and b (m,): s_i is the expert's step i's position in its
+    trajectory, i / (number of its steps of positive mass - 1) ∈ [0, 1], u_j the agent's (so an
+    episode that ended early is stretched over [0, 1] too). As `solve`'s `linear_cost` it charges a
+    coupling for matching steps at different times: a time reversal, which every GW² is blind
+    to, pays <L, T> ≈ 1/3 for uniform masses, a plan along the diagonal 0. Zero-mass steps get 0."""
+    def fraction(w):
+        valid = w > 0
+        return jnp.where(valid, jnp.cumsum(valid) - 1.0, 0.0) / jnp.maximum(valid.sum() - 1.0, 1.0)
+
+    s, u = fraction(a), fraction(b)
+    valid = (a > 0)[:, None] & (b > 0)[None, :]
+    return jnp.where(valid, (s[:, None] - u[None, :]) ** 2, 0.0)
 
 
 def _cost_given(C_e, C_a, T, CTC):
@@ -192,15 +219,15 @@ def _blocks(C, w, k):
     """Coarsen one space by `k`: each block of k consecutive steps (the last one padded with
     zero mass) becomes its first step of positive mass, carrying the block's mass.
 
-    Returns the coarse distances (n_c × n_c), the coarse masses (n_c,) and the fine masses
-    padded to n_c·k steps, reshaped (n_c, k).
+    Returns the coarse distances (n_c × n_c), the coarse masses (n_c,), the fine masses
+    padded to n_c·k steps, reshaped (n_c, k), and the coarse steps' fine indices (n_c,).
     """
     n_c = -(-C.shape[0] // k)
     pad = n_c * k - C.shape[0]
     w_blocks = jnp.pad(w, (0, pad)).reshape(n_c, k)
     rep = jnp.arange(n_c) * k + jnp.argmax(w_blocks > 0, axis=1)
     C = jnp.pad(C, ((0, pad), (0, pad)))
-    return C[rep][:, rep], w_blocks.sum(1), w_blocks
+    return C[rep][:, rep], w_blocks.sum(1), w_blocks, rep
 
 
 def _monotone(u, v):
@@ -233,16 +260,18 @@ def _step_size(lin, quad):
     )
 
 
-def _line_search(const, CTC, dT, dCTC):
-    """argmin over α ∈ [0, 1] of GW²(T + α dT) = GW²(T) + α lin + α² quad (exact, square loss)."""
+def _line_search(const, CTC, dT, dCTC, L=None):
+    """argmin over α ∈ [0, 1] of F(T + α dT) = F(T) + α lin + α² quad (exact, square loss),
+    F = GW² + <L, ·>."""
     quad = -2.0 * jnp.sum(dCTC * dT)
-    lin = jnp.sum(const * dT) - 4.0 * jnp.sum(CTC * dT)
+    lin = jnp.sum(const * dT) - 4.0 * jnp.sum(CTC * dT) + linear_part(L, dT)
     return _step_size(lin, quad), lin, quad
 
 
-def _polish(C_e, C_a, T, a, b):
-    """One Frank-Wolfe step from T towards `_sorted_vertex(T)`, with the exact line search;
-    returns the new plan and its GW² (`gw_cost`'s, from the products the step computed).
+def _polish(C_e, C_a, T, a, b, L=None):
+    """One Frank-Wolfe step from T towards `_sorted_vertex(T)`, with the exact line search
+    (of GW² + <L, T> for a linear cost L); returns the new plan and its GW² (`gw_cost`'s, from
+    the products the step computed).
 
     A Sinkhorn plan is a blurred vertex, and its last few tenths of a percent of GW² lie in
     choosing the vertex: the assignment that improves on T is better by only ~1e-3 of <∇, T>,
@@ -256,15 +285,17 @@ def _polish(C_e, C_a, T, a, b):
     dT, dCTC = P - T, _sandwich(C_e, P, C_a, lax.Precision.HIGHEST) - CTC
     # As `_line_search`, without <const, dT>: zero for two plans of the same marginals, and in
     # float32 only their rounding (~1e-9 a row), which must not decide the step.
-    alpha = _step_size(-4.0 * jnp.sum(CTC * dT), -2.0 * jnp.sum(dCTC * dT))
+    alpha = _step_size(-4.0 * jnp.sum(CTC * dT) + linear_part(L, dT), -2.0 * jnp.sum(dCTC * dT))
     T = T + alpha * dT
     return T, _cost_given(C_e, C_a, T, CTC + alpha * dCTC)
 
 
-def _finish(C_e, C_a, T, a, b, polish):
-    """The returned plan (polished or not), its GW² and its marginal error."""
-    T, cost = _polish(C_e, C_a, T, a, b) if polish else (T, gw_cost(C_e, C_a, T))
-    return T, cost, jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
+def _finish(C_e, C_a, T, a, b, polish, L=None):
+    """The returned plan (polished or not), its objective and linear term (`GWOutput`'s), and
+    its marginal error."""
+    T, gw2 = _polish(C_e, C_a, T, a, b, L) if polish else (T, gw_cost(C_e, C_a, T))
+    linear = linear_part(L, T)
+    return T, gw2 + linear, linear, jnp.max(jnp.abs(T.sum(1) - a)) + jnp.max(jnp.abs(T.sum(0) - b))
 
 
 def _refine(T_c, a_blocks, b_blocks):
@@ -336,6 +367,7 @@ def solve(
     coarsen: int = 1,
     polish: bool = True,
     starts: int = 1,
+    linear_cost: Optional[jax.Array] = None,
 ) -> GWOutput:
     """Gromov-Wasserstein coupling between two metric-measure spaces (square loss).
 
@@ -383,8 +415,11 @@ def solve(
         trajectory (a gait) has a local minimum per phase alignment: the walker expert's GW² to
         the cheetah demo is 0.0276 from a bᵀ alone, 0.0233 with starts=5
         (experiments/gw_alignment.py --pair cheetah_walker --gw-starts 5).
+      linear_cost: (n, m) L, or None: minimise GW²(T) + <L, T> (fused GW) instead of GW². Its
+        gradient adds L to the linear step's and its term to the exact line search; under
+        `coarsen` the coarse problem takes L at the coarse steps. E.g. w × `time_alignment_cost`.
     Returns:
-      GWOutput; all fields are arrays, so the result can be vmapped.
+      GWOutput; all fields are arrays, so the result can be vmapped. `cost` includes <L, T>.
     """
     if method not in _METHODS:
         raise ValueError(f"unknown GW method {method!r}; expected one of {_METHODS}")
@@ -405,14 +440,21 @@ def solve(
                     kernel_block, cg and polish)
 
     C_e, C_a, a, b = _marginals(C_expert, C_agent, a, b)
+    L = None
+    if linear_cost is not None:
+        chex.assert_shape(linear_cost, (a.shape[0], b.shape[0]))
+        L = jnp.asarray(linear_cost, jnp.float32)
     if coarsen == 1:
-        return _best_start(C_e, C_a, a, b, opts, starts)
-    Ce_c, a_c, a_blocks = _blocks(C_e, a, coarsen)
-    Ca_c, b_c, b_blocks = _blocks(C_a, b, coarsen)
-    coarse = _best_start(Ce_c, Ca_c, a_c, b_c, opts._replace(polish=False), starts)
+        return _best_start(C_e, C_a, a, b, opts, starts, L)
+    Ce_c, a_c, a_blocks, a_rep = _blocks(C_e, a, coarsen)
+    Ca_c, b_c, b_blocks, b_rep = _blocks(C_a, b, coarsen)
+    L_c = None
+    if L is not None:
+        L_c = jnp.pad(L, ((0, a_blocks.size - a.shape[0]), (0, b_blocks.size - b.shape[0])))[a_rep][:, b_rep]
+    coarse = _best_start(Ce_c, Ca_c, a_c, b_c, opts._replace(polish=False), starts, L_c)
     T = _refine(coarse.coupling, a_blocks, b_blocks)[: a.shape[0], : b.shape[0]]
-    T, cost, marg_err = _finish(C_e, C_a, T, a, b, opts.polish)
-    return coarse._replace(coupling=T, cost=cost, marginal_error=marg_err)
+    T, cost, linear, marg_err = _finish(C_e, C_a, T, a, b, opts.polish, L)
+    return coarse._replace(coupling=T, cost=cost, linear_term=linear, marginal_error=marg_err)
 
 
 def starting_plans(a: jax.Array, b: jax.Array, count: int) -> jax.Array:
@@ -428,17 +470,17 @@ def starting_plans(a: jax.Array, b: jax.Array, count: int) -> jax.Array:
     return jnp.stack(plans)
 
 
-def _best_start(C_e, C_a, a, b, opts: _Options, starts: int) -> GWOutput:
+def _best_start(C_e, C_a, a, b, opts: _Options, starts: int, L=None) -> GWOutput:
     if starts == 1:
-        return _solve(C_e, C_a, a, b, opts)
-    outs = jax.vmap(lambda T0: _solve(C_e, C_a, a, b, opts, T0))(starting_plans(a, b, starts))
+        return _solve(C_e, C_a, a, b, opts, L=L)
+    outs = jax.vmap(lambda T0: _solve(C_e, C_a, a, b, opts, T0, L))(starting_plans(a, b, starts))
     best = jnp.argmin(outs.cost)
     return jax.tree.map(lambda x: x[best], outs)
 
 
-def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
-    """`solve` at full resolution from plan T0 (default a bᵀ): the annealed Frank-Wolfe (or
-    entropic) loop, then `_finish`."""
+def _solve(C_e, C_a, a, b, opts: _Options, T0=None, L=None) -> GWOutput:
+    """`solve` at full resolution from plan T0 (default a bᵀ), with linear cost L (or None):
+    the annealed Frank-Wolfe (or entropic) loop, then `_finish`."""
     cg, max_iters, sinkhorn_iters = opts.cg, opts.max_iters, opts.sinkhorn_iters
     eps_init, eps_final, precision = opts.eps_init, opts.eps_final, opts.precision
     const = _const_term(C_e, C_a, a, b)
@@ -453,7 +495,7 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
         CTC=CTC0,
         f=jnp.where(a > 0, 0.0, -jnp.inf),
         g=jnp.where(b > 0, 0.0, -jnp.inf),
-        cost=jnp.sum((const - 2.0 * CTC0) * T0),
+        cost=jnp.sum((const - 2.0 * CTC0) * T0) + linear_part(L, T0),
         rel_change=jnp.asarray(jnp.inf, jnp.float32),
         gap=jnp.asarray(jnp.inf, jnp.float32),
         n_iters=jnp.asarray(0, jnp.int32),
@@ -466,7 +508,8 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
     def step(c: _Carry, it):
         eps = jnp.maximum(eps_init * decay**it, eps_final)
         # ∇GW²(T); epsilon is in its units, as POT's entropic_gromov_wasserstein.
-        grad = jnp.where(valid, 2.0 * (const - 2.0 * c.CTC), 0.0)
+        grad = 2.0 * (const - 2.0 * c.CTC)
+        grad = jnp.where(valid, grad if L is None else grad + L, 0.0)
         if opts.sinkhorn == "log":
             f, g, P = _sinkhorn(grad, log_a, log_b, c.f, c.g, eps, sinkhorn_iters)
         else:
@@ -476,13 +519,13 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
         CPC = _sandwich(C_e, P, C_a, precision)
         dT, dCTC = P - c.T, CPC - c.CTC
         if cg:
-            alpha, lin, quad = _line_search(const, c.CTC, dT, dCTC)
+            alpha, lin, quad = _line_search(const, c.CTC, dT, dCTC, L)
             # The annealing phase takes full mirror-descent steps (α = 1).
             alpha = jnp.where(it >= ramp, alpha, 1.0)
             new_cost = c.cost + alpha * lin + alpha**2 * quad
         else:
             alpha = jnp.asarray(1.0, jnp.float32)
-            new_cost = jnp.sum((const - 2.0 * CPC) * P)
+            new_cost = jnp.sum((const - 2.0 * CPC) * P) + linear_part(L, P)
         T = c.T + alpha * dT
         CTC = c.CTC + alpha * dCTC
         rel = jnp.abs(new_cost - c.cost) / jnp.maximum(jnp.abs(c.cost), 1e-12)
@@ -493,8 +536,8 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
         return frozen, None
 
     final, _ = lax.scan(step, init, jnp.arange(max_iters, dtype=jnp.float32))
-    T, cost, marg_err = _finish(C_e, C_a, _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b), a, b,
-                                opts.polish)
+    T, cost, linear, marg_err = _finish(C_e, C_a, _round_to_marginals(jnp.where(valid, final.T, 0.0), a, b), a,
+                                        b, opts.polish, L)
     return GWOutput(
         coupling=T,
         cost=cost,
@@ -503,6 +546,7 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None) -> GWOutput:
         gap=final.gap,
         marginal_error=marg_err,
         converged=final.done,
+        linear_term=linear,
     )
 
 
@@ -512,15 +556,18 @@ def pseudo_rewards(
     coupling: jax.Array,
     a: Optional[jax.Array] = None,
     b: Optional[jax.Array] = None,
+    linear_cost: Optional[jax.Array] = None,
 ) -> jax.Array:
     """GWIL pseudo-reward of every agent step (the paper's eq. (rew) without the T_A factor).
 
-    r_j = -Σ_{i,i',j'} (C_e[i,i'] - C_a[j,j'])² θ[i,j] θ[i',j'], so Σ_j r_j = -GW²(θ).
+    r_j = -Σ_{i,i',j'} (C_e[i,i'] - C_a[j,j'])² θ[i,j] θ[i',j'], so Σ_j r_j = -GW²(θ); with the
+    linear cost L of a fused solve, also -Σ_i L[i,j] θ[i,j], so Σ_j r_j = -GWOutput.cost.
 
     Args:
       C_expert: (n, n); C_agent: (m, m); coupling: (n, m) from `solve`.
       a, b: the marginals the coupling was solved with; only their zero entries are used
         (padded agent steps get reward 0). Default: the coupling's own marginals.
+      linear_cost: (n, m), the `solve` call's, or None.
     Returns:
       (m,) float32 rewards, ≤ 0.
     """
@@ -536,4 +583,7 @@ def pseudo_rewards(
     # Per column j: Σ_i T_ij [(C_e² p)_i + (C_a² q)_j] - 2 Σ_i T_ij (C_e T C_a)_ij.
     prod = _sandwich(C_e, T, C_a, lax.Precision.HIGHEST)
     per_pair = (_const_term(C_e, C_a, p, q) - 2.0 * prod) * T
+    if linear_cost is not None:
+        chex.assert_shape(linear_cost, (n, m))
+        per_pair = per_pair + linear_cost.astype(jnp.float32) * T
     return -per_pair.sum(0)

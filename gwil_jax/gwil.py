@@ -121,6 +121,14 @@ class GWILConfig:
     # still scores GW² = 0, and so does its time reversal (t → T - t keeps time's distances; the
     # ramp measure tells that one apart). 0: off (the paper's).
     time_feature: float = 0.0
+    # Weight w of a time-alignment term in every GW problem: the solver minimises GW² + w <L, θ>,
+    # L_ij the squared difference of expert step i's and agent step j's elapsed fractions of their
+    # trajectories (`gw.time_alignment_cost`; fused GW, Vayer et al. 2019; w = 1 weighs the two as
+    # POT's fused GW at alpha = 0.5), and each step's pseudo-reward includes its share of the term.
+    # Unlike `time_feature` this charges a time reversal (<L, θ> ≈ 1/3 under uniform masses): GW²
+    # alone scores a cartpole that rests and then swings up like a swing-up (experiments/README.md,
+    # "A time-alignment term"). 0: off (the paper's).
+    time_alignment: float = 0.0
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
     replay_capacity: int = 1_000_000
@@ -155,8 +163,9 @@ class GWILConfig:
         if -(-compared // self.gw_coarsen) < 2:
             raise ValueError(f"gw_coarsen {self.gw_coarsen} leaves one coarse step of the {compared} compared "
                              "in each episode: GW needs at least 2")
-        if not (math.isfinite(self.time_feature) and self.time_feature >= 0):
-            raise ValueError(f"time_feature must be finite and >= 0, got {self.time_feature!r}")
+        for name in ("time_feature", "time_alignment"):
+            if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.external_reward_weight):
             raise ValueError(f"external_reward_weight must be finite, got {self.external_reward_weight!r}")
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
@@ -196,7 +205,7 @@ class GWIL(NamedTuple):
     iteration: Callable[[GWILState], Tuple[GWILState, Dict[str, jax.Array]]]
     evaluate: Callable[[GWILState, jax.Array], Dict[str, jax.Array]]
     rollout: Callable  # (actor params, key, n, deterministic, random) -> episode dict
-    gw_rewards: Callable  # episode dict -> (pseudo-rewards (n, T), GWOutput)
+    gw_rewards: Callable  # episode dict -> (pseudo-rewards (n, T), GWOutput of each episode)
     transitions: Callable  # (episode dict, rewards (n, T)) -> Transition of n·T replay rows
 
 
@@ -293,10 +302,17 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
+
+    def time_cost(b):
+        """(n_E, m) the time-alignment term's linear cost against agent masses b (m,), or None."""
+        return cfg.time_alignment * gw.time_alignment_cost(a, b) if cfg.time_alignment > 0 else None
+
     solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
                                              sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
-                                             epsilon=cfg.gw_epsilon, starts=cfg.gw_starts))
-    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b))
+                                             epsilon=cfg.gw_epsilon, starts=cfg.gw_starts,
+                                             linear_cost=time_cost(b)))
+    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b,
+                                                                 linear_cost=time_cost(b)))
 
     def policy_obs(obs, t):
         """What SAC sees: obs (..., d_obs) at step t (an int, or steps broadcast against obs's
@@ -329,7 +345,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
     def gw_rewards(ep):
-        """Pseudo-rewards (n, T) and GW² (n,) of a batch of episodes.
+        """Pseudo-rewards (n, T) and the GW solutions (`GWOutput`, leaves (n, ...)) of a batch of
+        episodes; with `time_alignment` the outputs' cost includes its term (`linear_term`).
 
         Agent step j gets its share of -GW² divided by its mass b_j ("distortion"), times the mean
         mass ("share": with the uniform measure exactly the paper's reward, Σ_j r_j = -GW²). Over
@@ -384,7 +401,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
                                                cfg.sac.batch_size, enabled=~warm, split_batch=split_batch)
         steps = state.env_steps + jnp.sum(alive).astype(jnp.int32)
         metrics = {
-            "gw2": out.cost.mean(),
+            "gw2": (out.cost - out.linear_term).mean(),
             "pseudo_return": pseudo.sum(1).mean(),
             "true_return": (ep["reward"] * alive).sum(1).mean(),
             "episode_length": alive.sum(1).mean(),
@@ -392,6 +409,8 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             **extra,
             **sac_metrics,
         }
+        if cfg.time_alignment > 0:
+            metrics["time_term"] = out.linear_term.mean()
         return GWILState(agent_state, buffer, key, state.iteration + 1, steps, moments), metrics
 
     def evaluate(state: GWILState, key):
@@ -399,9 +418,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         ep = rollout(state.agent.actor, key, cfg.num_eval_envs, deterministic=True)
         _, out = gw_rewards(ep)
         length = ep["alive"].sum(1)
-        metrics = {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(), "eval/gw2": out.cost.mean(),
+        metrics = {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(),
+                   "eval/gw2": (out.cost - out.linear_term).mean(),
                    "eval/episode_length": length.mean(),
                    "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean()}  # e.g. the maze's goal reached
+        if cfg.time_alignment > 0:
+            metrics["eval/time_term"] = out.linear_term.mean()
         if "speed" in ep:  # signed mean horizontal velocity of an episode (m/s), averaged over episodes
             metrics["eval/speed"] = ((ep["speed"] * ep["alive"]).sum(1) / jnp.maximum(length, 1)).mean()
         return metrics

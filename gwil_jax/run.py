@@ -122,6 +122,9 @@ def parse(argv):
     p.add_argument("--time-feature", type=float, metavar="W",
                    help="elapsed time as one more GW feature of both trajectories: a whole episode spans W × "
                         "the demo's largest feature distance (default 0: off)")
+    p.add_argument("--time-alignment", type=float, metavar="W",
+                   help="add W × a time-alignment cost to each GW problem (fused GW: matching steps at different "
+                        "elapsed fractions of their trajectories costs; a time reversal pays W/3; default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
@@ -164,7 +167,8 @@ def config_from(args) -> GWILConfig:
                         ("center_rewards", "center_rewards"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
-                        ("time_feature", "time_feature"), ("gw_coarsen", "gw_coarsen"),
+                        ("time_feature", "time_feature"), ("time_alignment", "time_alignment"),
+                        ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:

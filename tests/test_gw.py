@@ -165,6 +165,56 @@ def test_pseudo_rewards_sum_to_minus_gw(pairs):
     np.testing.assert_allclose(gw.pseudo_rewards(jnp.asarray(ce), jnp.asarray(ca), jnp.asarray(plan)), brute, rtol=1e-4)
 
 
+@pytest.fixture(scope="module")
+def reversed_spiral():
+    """An expert spiral (2-d, T steps) and the agent's copy of it traversed backwards (3-d, noisy):
+    an isometry up to the noise, so GW² is ~0 along the anti-diagonal."""
+    t = np.linspace(0.0, 2.0 * np.pi, T)
+    x = np.exp(t / 3.0)[:, None] * np.stack([np.cos(t), np.sin(t)], 1)
+    y = np.concatenate([x[::-1], np.zeros((T, 1))], 1) + 0.05 * np.random.default_rng(7).normal(size=(T, 3))
+    return _dist(x), _dist(y)
+
+
+@pytest.mark.parametrize("method,coarsen", [("cg", 1), ("cg", 2), ("entropic", 1)])
+def test_fused_gw_matches_pot_and_prices_the_time_reversal(reversed_spiral, method, coarsen):
+    """GW² + w <L, T> with L the time-alignment cost: POT's fused GW at alpha = 1 / (1 + w) (its
+    objective is alpha × ours; its entropic epsilon likewise alpha × ours)."""
+    Ce, Ca = reversed_spiral
+    a = b = jnp.full(T, 1.0 / T)
+    L = gw.time_alignment_cost(a, b)
+    solve = functools.partial(gw.solve, method=method, coarsen=coarsen, **({"epsilon": 1e-5} if coarsen > 1 else {}))
+    plain = solve(Ce, Ca)
+    assert float(plain.linear_term) == 0.0 and float(plain.cost) < 5e-3  # entropic: blurred
+    if method == "cg":  # matched backwards: the last agent step to the first expert step
+        assert float(gw.linear_part(L, plain.coupling)) > 0.3
+    f64 = lambda z: np.asarray(z, np.float64)  # noqa: E731
+    for w in (0.1, 1.0):
+        out = solve(Ce, Ca, linear_cost=w * L)
+        alpha = 1.0 / (1.0 + w)
+        if method == "cg":
+            P = ot.gromov.fused_gromov_wasserstein(f64(L), f64(Ce), f64(Ca), f64(a), f64(b), "square_loss", alpha=alpha)
+        else:
+            P = ot.gromov.entropic_fused_gromov_wasserstein(f64(L), f64(Ce), f64(Ca), f64(a), f64(b), "square_loss",
+                                                            epsilon=5e-3 * alpha, alpha=alpha, max_iter=100)
+        pot = float(gw.gw_cost(Ce, Ca, jnp.asarray(P, jnp.float32)) + w * jnp.sum(L * P))
+        assert float(out.cost) <= pot * (1.0 + (1e-3 if method == "entropic" else 1e-4)), (w, float(out.cost), pot)
+        if method == "entropic":
+            np.testing.assert_allclose(out.cost, pot, rtol=1e-3)
+        np.testing.assert_allclose(out.linear_term, w * jnp.sum(L * out.coupling), rtol=1e-4)
+        np.testing.assert_allclose(out.cost - out.linear_term, gw.gw_cost(Ce, Ca, out.coupling), rtol=1e-4, atol=1e-7)
+        r = gw.pseudo_rewards(Ce, Ca, out.coupling, linear_cost=w * L)
+        np.testing.assert_allclose(-r.sum(), out.cost, rtol=1e-4)
+    assert float(out.linear_term) < 0.01  # at w = 1 the coupling runs forward in time
+
+
+def test_time_alignment_cost_stretches_each_trajectory_over_its_own_steps():
+    a = jnp.full(5, 0.2)
+    b = jnp.asarray([1 / 3, 1 / 3, 1 / 3, 0.0, 0.0])  # three steps, then padding
+    L = np.asarray(gw.time_alignment_cost(a, b))
+    np.testing.assert_allclose(L[:, :3], (np.linspace(0, 1, 5)[:, None] - np.linspace(0, 1, 3)[None]) ** 2, atol=1e-7)
+    np.testing.assert_array_equal(L[:, 3:], 0.0)
+
+
 def test_vmap_and_jit_equal_single_calls(pairs):
     Ce, Ca, _, _ = pairs
     batched = _batched("cg")(Ce, Ca)

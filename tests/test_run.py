@@ -413,6 +413,40 @@ def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zer
         run.config_from(run.parse(["--pair", "maze_reflected", "--time-feature", "-1"]))
 
 
+def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
+    """The demo reflected (an isometry) and reflected and reversed: GW² is 0 for both, the second
+    along the anti-diagonal plan. With the time-alignment term (fused GW) the forward copy still
+    costs ~0 and the reversed one does not; the rewards share out the whole objective."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import agent_side, expert_side, make_gwil
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)
+    ep = {"obs": jnp.asarray(np.stack([reflected, reflected[::-1]])), "alive": jnp.ones((2, T)),
+          "action": jnp.zeros((2, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=2, episode_length=T,
+                     subsample=1, state_only=True, step_reward="share", replay_capacity=2 * T, time_alignment=1.0)
+    side = expert_side(cfg, demo, envs.make("pendulum_swingup"))
+    C_a, b = agent_side(cfg, envs.make("pendulum_swingup"), ep, side)
+    m = b.shape[1]
+    anti_diagonal = jnp.eye(m)[::-1] / m
+    assert float(gw.gw_cost(side.C_e, C_a[1], anti_diagonal)) < 1e-6
+    np.testing.assert_allclose(jnp.sum(gw.time_alignment_cost(side.a, b[1]) * anti_diagonal),
+                               (m + 1) / (3 * (m - 1)), rtol=1e-5)  # Σ_i (2i / (m - 1) - 1)² / m
+
+    g = make_gwil(cfg, demo)
+    reward, out = jax.jit(g.gw_rewards)(ep)
+    np.testing.assert_allclose(reward.sum(1), -out.cost, rtol=1e-4, atol=1e-7)
+    forward, backward = np.asarray(out.cost)
+    assert forward < 1e-4 and backward > 0.02, (forward, backward)
+    metrics = jax.eval_shape(g.iteration, g.init(jax.random.PRNGKey(0)))[1]
+    assert "time_term" in metrics and "gw2" in metrics
+    assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--time-alignment", "0.5"])).time_alignment == 0.5
+    with pytest.raises(cli.UsageError, match="time_alignment must be"):
+        run.config_from(run.parse(["--pair", "pendulum_cartpole", "--time-alignment", "nan"]))
+
+
 def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     """The demo's path with its angular velocity replaced scores GW² > 0 on every dimension and 0 on
     the two that `expert_obs_dims` / `agent_obs_dims` keep, the pole's (cos, sin)."""
