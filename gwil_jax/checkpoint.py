@@ -1,7 +1,9 @@
 """Orbax checkpoints of a training state pytree (train state, buffer, PRNG key, iteration).
 
 The state is saved as its flat list of leaves: MJX data holds zero-size arrays, which orbax
-refuses to write, and restoring needs a state of the same structure anyway (`like`).
+refuses to write, and restoring needs a state of the same structure anyway (`like`). Leaves
+may be left out on purpose (`save`'s `keep`, e.g. a replay buffer of a gigabyte), and then come
+back as `like` has them where `restore_latest` is told they may (`optional`).
 """
 
 from __future__ import annotations
@@ -17,28 +19,54 @@ import orbax.checkpoint as ocp
 
 
 def manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
+    # The handler named, so that a fresh manager can read a checkpoint's metadata (`_saved_keys`).
     return ocp.CheckpointManager(os.path.abspath(directory),
-                                 options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep))
+                                 options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep),
+                                 item_handlers=ocp.StandardCheckpointHandler())
 
 
-def _pack(state: Any) -> dict:
-    return {f"leaf{i:05d}": x for i, x in enumerate(jax.tree.leaves(state)) if x.size > 0}
+def _flags(mask: Optional[Any], state: Any, default: bool) -> list:
+    """One bool per leaf of `state`: `mask`'s (a pytree of bools of state's structure), or `default`."""
+    if mask is None:
+        return [default] * len(jax.tree.leaves(state))
+    flags = jax.tree.leaves(mask)
+    if len(flags) != len(jax.tree.leaves(state)):
+        raise ValueError(f"the mask has {len(flags)} leaves, the state {len(jax.tree.leaves(state))}")
+    return [bool(f) for f in flags]
 
 
-def save(mgr: ocp.CheckpointManager, step: int, state: Any) -> None:
-    mgr.save(int(step), args=ocp.args.StandardSave(_pack(state)))
+def _pack(state: Any, keep: Optional[Any] = None) -> dict:
+    return {f"leaf{i:05d}": x for i, (x, k) in enumerate(zip(jax.tree.leaves(state), _flags(keep, state, True)))
+            if k and x.size > 0}
+
+
+def save(mgr: ocp.CheckpointManager, step: int, state: Any, keep: Optional[Any] = None) -> None:
+    """Write `state` as checkpoint `step`; `keep`, a pytree of bools of state's structure, leaves
+    out the leaves marked False (None: all are written)."""
+    mgr.save(int(step), args=ocp.args.StandardSave(_pack(state, keep)))
     mgr.wait_until_finished()
+
+
+def _saved_keys(mgr: ocp.CheckpointManager, step: int) -> Optional[set]:
+    """The leaf names checkpoint `step` holds, from its metadata; None if that cannot be read
+    (then a restore asks for every leaf, and fails there if one is missing)."""
+    try:
+        return set(mgr.item_metadata(step).keys())
+    except Exception:  # an older orbax, or damaged metadata: the restore itself says what is wrong
+        return None
 
 
 class CheckpointError(Exception):
     """No checkpoint of a run could be read; the message is one line for the user."""
 
 
-def restore_latest(mgr: ocp.CheckpointManager, like: Any) -> Optional[Any]:
+def restore_latest(mgr: ocp.CheckpointManager, like: Any, optional: Optional[Any] = None) -> Optional[Any]:
     """The latest readable checkpoint, restored into the structure (and shapes) of `like`; None
     if there is none. Those that cannot be read (damaged: a disk filled, a copy cut short) are
     skipped for an older one, and removed once it is read, saying so on stderr;
-    `CheckpointError` if none can be read.
+    `CheckpointError` if none can be read. `optional`, a pytree of bools of like's structure,
+    marks (False) the leaves a checkpoint may lack (`save`'s `keep`): those come back as in
+    `like`; any other missing leaf makes the checkpoint unreadable.
 
     Leaves come back on the default device uncommitted, like the outputs of a jitted init: orbax's
     own arrays are committed to a device, and jit keys its cache on that, so a resumed run would
@@ -47,10 +75,15 @@ def restore_latest(mgr: ocp.CheckpointManager, like: Any) -> Optional[Any]:
     if not steps:
         return None
     host = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), _pack(like))  # a numpy target: numpy back
+    required = set(_pack(like, optional))
     unreadable = []
     for step in steps:
         try:
-            packed = mgr.restore(step, args=ocp.args.StandardRestore(host))
+            saved = _saved_keys(mgr, step)
+            if saved is not None and not required <= saved:
+                raise KeyError(f"it lacks {len(required - saved)} of the state's leaves")
+            target = host if saved is None else {k: v for k, v in host.items() if k in saved}
+            packed = mgr.restore(step, args=ocp.args.StandardRestore(target))
             break
         except Exception as e:  # orbax's and tensorstore's errors share no base class
             reason = f"{type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"

@@ -135,6 +135,10 @@ def parse(argv):
                         "stop after the last iteration and evaluation that fit it")
     p.add_argument("--eval-every", type=cli.positive_int, default=5)
     p.add_argument("--checkpoint-every", type=cli.positive_int, default=10)
+    p.add_argument("--checkpoint-replay", action=argparse.BooleanOptionalAction, default=True,
+                   help="write the replay buffer into checkpoints (default); --no-checkpoint-replay keeps them "
+                        "small (networks, optimisers, reward statistics: a few MB, not a GB), and a run resumed "
+                        "from one refills its buffer from then on")
     p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
     p.add_argument("--resume", action="store_true")
     p.add_argument("--no-video", action="store_true", help="skip the MP4 of the agent beside the expert")
@@ -288,8 +292,13 @@ def run(args) -> dict:
     keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
     state = init(layout.place(keys))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
+    # A checkpoint may lack the buffer (--no-checkpoint-replay); a resumed run then starts it empty.
+    without_replay = jax.tree.map(lambda _: True, state).replace(buffer=jax.tree.map(lambda _: False, state.buffer))
     if args.resume:
-        state = layout.place(cli.resumed_state(mgr, state, run_dir))
+        state = layout.place(cli.resumed_state(mgr, state, run_dir, optional=without_replay))
+        if int(np.asarray(state.iteration)[0]) > 0 and int(np.asarray(state.buffer.size).max()) == 0:
+            print("--resume: the checkpoint holds no replay buffer (--no-checkpoint-replay), so it refills from "
+                  "the next iteration's episodes", file=sys.stderr)
     start = int(np.asarray(state.iteration)[0])
     log_path = os.path.join(run_dir, cli.LOG_FILE)
     rows = cli.resume_log(run_dir, start) if args.resume else []
@@ -350,7 +359,7 @@ def run(args) -> dict:
                        sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
             if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
                 policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
-                checkpoint.save(mgr, done, state)
+                checkpoint.save(mgr, done, state, keep=None if args.checkpoint_replay else without_replay)
             if out_of_time:
                 break
     bar.close()

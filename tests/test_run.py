@@ -134,6 +134,23 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     run.main(tiny(demo_path, early, "--iterations", "1", "--resume", "--no-video"))
     assert f"--resume: {early} holds no checkpoint yet, so training starts over" in capsys.readouterr().err
     assert [json.loads(line)["iteration"] for line in open(early / "metrics.jsonl")] == [1]
+    # --no-checkpoint-replay writes all but the replay buffer; resumed, the buffer refills from empty.
+    # A checkpoint that lacks leaves not marked optional is refused.
+    light = tmp_path / "light"
+    run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--no-video"))
+    like = run.compiled(cfg, demo_path, 2, None)[2](jax.random.split(jax.random.PRNGKey(0), 2))
+    mgr = checkpoint.manager(str(light / "checkpoints"))
+    with pytest.raises(checkpoint.CheckpointError, match="lacks"):
+        checkpoint.restore_latest(mgr, like)
+    capsys.readouterr()
+    run.main(tiny(demo_path, light, "--iterations", "3", "--resume", "--no-video"))
+    assert "the checkpoint holds no replay buffer" in capsys.readouterr().err
+    rows = [json.loads(line) for line in open(light / "metrics.jsonl")]
+    assert [r["iteration"] for r in rows] == [1, 2, 3] and np.isfinite(rows[-1]["sac/critic_loss"])
+    # Iteration 3's checkpoint, the buffer written again: the one iteration's episodes since the resume.
+    resumed = checkpoint.restore_latest(checkpoint.manager(str(light / "checkpoints")), like)
+    np.testing.assert_array_equal(resumed.buffer.size, [4 * 60] * 2)
+    np.testing.assert_array_equal(resumed.iteration, [3, 3])
     # A damaged latest checkpoint (a disk filled, say) is removed once the one before reads.
     for path in (run_dir / "checkpoints" / "5").rglob("*"):
         if path.is_file() and path.parent.name == "d":
