@@ -37,8 +37,9 @@ class GWOutput(NamedTuple):
         is cost - linear_term).
       n_iters: () int32, outer iterations run before the stopping rule froze the problem.
       rel_change: () relative change of the cost at the last outer iteration run.
-      gap: () Frank-Wolfe gap <∇GW²/2, T - P> at the last iteration run (for `cg`; an
-        upper bound on the suboptimality of a convex problem, a stationarity measure here).
+      gap: () Frank-Wolfe gap <G/2, T - P> at the last iteration run, G the linear step's cost
+        (POT's ∇GW², plus the linear cost; for `cg` an upper bound on the suboptimality of a
+        convex problem, a stationarity measure here).
       marginal_error: () max |T 1 - a| + max |Tᵀ 1 - b| of the returned coupling.
       converged: () bool, the stopping rule fired before the iteration budget ran out.
       linear_term: () <linear_cost, coupling> of a fused `solve`; 0 without a linear cost.

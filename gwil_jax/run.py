@@ -269,7 +269,7 @@ def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
     fields = {k: float(np.mean(v)) for k, v in ev.items()}
-    for k in ("eval/true_return", "eval/terminated", "eval/gw2", "eval/speed"):
+    for k in ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/speed"):
         if k in ev:
             fields[f"{k}_per_seed"] = [float(x) for x in ev[k]]
     return fields
