@@ -2,7 +2,8 @@
 
 Starting from a base configuration (the first value of every list), each axis is varied on
 its own: number of parallel episodes, episode length, number of seeds (vmapped), solver, its
-Frank-Wolfe steps, coarsening and starting plans, SAC updates per iteration.
+Frank-Wolfe steps, coarsening and starting plans, the time-alignment term's weight (fused GW),
+SAC updates per iteration.
 For every point: seconds per iteration (median of repeats, compile excluded), the seconds of
 the rollout alone, of GW alone and of the SAC updates alone, the rest of the iteration (replay
 insert, reward scaling, and the noise between separately timed programs), and env steps/s.
@@ -146,6 +147,17 @@ def _solvers(text: str) -> list:
     return solvers
 
 
+def _weights(text: str) -> list:
+    """argparse type: comma-separated finite weights >= 0."""
+    try:
+        weights = [float(v) for v in text.split(",")]
+    except ValueError:
+        weights = None
+    if not weights or any(not (w >= 0 and w < float("inf")) for w in weights):
+        raise argparse.ArgumentTypeError(f"expected finite weights >= 0, comma-separated, got {text!r}")
+    return weights
+
+
 def parse(argv):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--pair", default="pendulum_cartpole", choices=sorted(run.PAIRS))
@@ -160,6 +172,8 @@ def parse(argv):
                    help="gw.solve's coarsen; k > 1 with epsilon 1e-5 and 60 iterations (the GW bar's settings)")
     p.add_argument("--gw-starts", type=cli.positive_ints, default="1",
                    help="gw.solve's starts (the main job's --gw-starts)")
+    p.add_argument("--time-alignment", type=_weights, default="0",
+                   help="weights of the time-alignment term (`gwil_jax.run --time-alignment`; 0: off)")
     p.add_argument("--updates", type=cli.positive_ints,
                    help="SAC updates per iteration, e.g. 1024,8192 (default: the preset's)")
     p.add_argument("--repeats", type=cli.positive_int, default=3)
@@ -189,7 +203,7 @@ def _main(argv=None):
         return
     axes = {"num_envs": args.num_envs, "episode_length": args.episode_length, "seeds": args.seeds,
             "solver": args.solver, "solver_iters": args.solver_iters, "gw_coarsen": args.gw_coarsen,
-            "gw_starts": args.gw_starts, "updates_per_iteration": updates}
+            "gw_starts": args.gw_starts, "time_alignment": args.time_alignment, "updates_per_iteration": updates}
     first = {axis: values[0] for axis, values in axes.items()}
     points = []
     for point in [dict(first)] + [dict(first, **{axis: v}) for axis, values in axes.items() for v in values[1:]]:
@@ -208,16 +222,17 @@ def _main(argv=None):
                                    base=json.loads(json.dumps(base, default=lambda o: dataclasses.asdict(o)))))
         print(f"envs={row['num_envs']:5d} T={row['episode_length']:5d} seeds={row['seeds']} {row['solver']:8s} "
               f"GW steps={row['solver_iters']} coarsen={row['gw_coarsen']} starts={row['gw_starts']} "
+              f"time term={row['time_alignment']:g} "
               f"iter {row['iteration_s']:7.3f} s = rollout {row['rollout_s']:.3f} + GW {row['gw_s']:.3f} + "
               f"updates {row['updates_s']:.3f} + other {row['other_s']:.3f}  ({100 * row['gw_fraction']:.1f}% GW), "
               f"{row['env_steps_per_s']:,.0f} env steps/s", flush=True)
 
-    print("\n| envs | T | seeds | solver | GW steps | coarsen | starts | SAC updates | s / iteration | rollout | GW "
-          "| updates | other | GW % | env steps/s |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| envs | T | seeds | solver | GW steps | coarsen | starts | time term | SAC updates | s / iteration "
+          "| rollout | GW | updates | other | GW % | env steps/s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['num_envs']} | {r['episode_length']} | {r['seeds']} | {r['solver']} | {r['solver_iters']} | "
-              f"{r['gw_coarsen']} | {r['gw_starts']} | {r['updates']} | "
+              f"{r['gw_coarsen']} | {r['gw_starts']} | {r['time_alignment']:g} | {r['updates']} | "
               f"{r['iteration_s']:.3f} | "
               f"{r['rollout_s']:.3f} | {r['gw_s']:.3f} | {r['updates_s']:.3f} | {r['other_s']:+.3f} | "
               f"{100 * r['gw_fraction']:.1f} | "
