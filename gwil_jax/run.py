@@ -124,7 +124,8 @@ def parse(argv):
                         "the demo's largest feature distance (default 0: off)")
     p.add_argument("--time-alignment", type=float, metavar="W",
                    help="add W × a time-alignment cost to each GW problem (fused GW: matching steps at different "
-                        "elapsed fractions of their trajectories costs; a time reversal pays W/3; default 0: off)")
+                        "elapsed fractions of their trajectories costs; a time reversal pays about W/3; "
+                        "default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
     p.add_argument("--seed", type=int, default=0)
