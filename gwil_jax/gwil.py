@@ -351,15 +351,20 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         Agent step j gets its share of -GW² divided by its mass b_j ("distortion"), times the mean
         mass ("share": with the uniform measure exactly the paper's reward, Σ_j r_j = -GW²). Over
         the mass, so that under the ramp late steps are not penalised more for their larger mass
-        (SAC does not observe time). A subsampled step's reward is spread over the k steps it
-        stands for, as a per-step rate."""
+        (SAC does not observe time). A subsampled step's reward is given to each of the k steps it
+        stands for as a per-step rate ("distortion"), or split among those of them before the
+        episode's end ("share", so that the sum stays -GW² whatever T, k and the end)."""
         C_a, b = agent_side(cfg, env, ep, expert)
         mask = b > 0  # the steps before each episode's end
         out = solve(C_a, b)
         r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
         if cfg.step_reward == "share":
-            r = r / jnp.maximum(mask.sum(1, keepdims=True), 1) / k
+            # Spread over the steps each compared step stands for before the episode's end: fewer
+            # than k in the block the end (or the horizon, T not a multiple of k) cuts short.
+            n, m = r.shape
+            stands_for = jnp.pad(ep["alive"], ((0, 0), (0, m * k - T))).reshape(n, m, k).sum(-1)
+            r = r / jnp.maximum(mask.sum(1, keepdims=True), 1) / jnp.maximum(stands_for, 1.0)
         r = jnp.repeat(r, k, axis=1)[:, :T]
         return r * ep["alive"], out
 

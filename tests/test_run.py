@@ -314,6 +314,9 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
     np.testing.assert_allclose(out_d.cost, out.cost)
     np.testing.assert_allclose(distortion, share * alive.sum(1, keepdims=True), rtol=1e-5, atol=1e-8)
     assert np.all(np.asarray(distortion) <= 0) and np.all(np.asarray(distortion)[1, 8:] == 0)
+    # Every 5th step: the blocks of steps 5-9 (cut by the end at 8) and 10-11 (by the horizon) are short.
+    share5, out5 = jax.jit(make_gwil(dataclasses.replace(cfg, subsample=5), demo).gw_rewards)(ep)
+    np.testing.assert_allclose(share5.sum(1), -out5.cost, rtol=1e-4)
     with pytest.raises(ValueError, match="step_reward must be"):
         GWILConfig(step_reward="mean")
 
