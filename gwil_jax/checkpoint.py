@@ -25,19 +25,14 @@ def manager(directory: str, max_to_keep: int = 2) -> ocp.CheckpointManager:
                                  item_handlers=ocp.StandardCheckpointHandler())
 
 
-def _flags(mask: Optional[Any], state: Any, default: bool) -> list:
-    """One bool per leaf of `state`: `mask`'s (a pytree of bools of state's structure), or `default`."""
-    if mask is None:
-        return [default] * len(jax.tree.leaves(state))
-    flags = jax.tree.leaves(mask)
-    if len(flags) != len(jax.tree.leaves(state)):
-        raise ValueError(f"the mask has {len(flags)} leaves, the state {len(jax.tree.leaves(state))}")
-    return [bool(f) for f in flags]
-
-
 def _pack(state: Any, keep: Optional[Any] = None) -> dict:
-    return {f"leaf{i:05d}": x for i, (x, k) in enumerate(zip(jax.tree.leaves(state), _flags(keep, state, True)))
-            if k and x.size > 0}
+    """state's leaves by name, those of zero size and those `keep` (bools of state's structure,
+    None: all True) marks False left out."""
+    leaves = jax.tree.leaves(state)
+    flags = [True] * len(leaves) if keep is None else [bool(f) for f in jax.tree.leaves(keep)]
+    if len(flags) != len(leaves):
+        raise ValueError(f"the mask has {len(flags)} leaves, the state {len(leaves)}")
+    return {f"leaf{i:05d}": x for i, (x, k) in enumerate(zip(leaves, flags)) if k and x.size > 0}
 
 
 def save(mgr: ocp.CheckpointManager, step: int, state: Any, keep: Optional[Any] = None) -> None:

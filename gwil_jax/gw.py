@@ -508,7 +508,7 @@ def _solve(C_e, C_a, a, b, opts: _Options, T0=None, L=None) -> GWOutput:
 
     def step(c: _Carry, it):
         eps = jnp.maximum(eps_init * decay**it, eps_final)
-        # ∇GW²(T); epsilon is in its units, as POT's entropic_gromov_wasserstein.
+        # ∇GW²(T), plus L; epsilon is in its units, as POT's entropic_gromov_wasserstein.
         grad = 2.0 * (const - 2.0 * c.CTC)
         grad = jnp.where(valid, grad if L is None else grad + L, 0.0)
         if opts.sinkhorn == "log":

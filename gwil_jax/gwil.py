@@ -302,17 +302,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
-
-    def time_cost(b):
-        """(n_E, m) the time-alignment term's linear cost against agent masses b (m,), or None."""
-        return cfg.time_alignment * gw.time_alignment_cost(a, b) if cfg.time_alignment > 0 else None
-
-    solve = jax.vmap(lambda C_a, b: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
-                                             sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
-                                             epsilon=cfg.gw_epsilon, starts=cfg.gw_starts,
-                                             linear_cost=time_cost(b)))
-    rewards_of = jax.vmap(lambda C_a, plan, b: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b,
-                                                                 linear_cost=time_cost(b)))
+    # Both take each episode's linear cost L (T_E/k, T/k): the time-alignment term's, or None.
+    solve = jax.vmap(lambda C_a, b, L: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
+                                                sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
+                                                epsilon=cfg.gw_epsilon, starts=cfg.gw_starts, linear_cost=L))
+    rewards_of = jax.vmap(lambda C_a, plan, b, L: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b, linear_cost=L))
 
     def policy_obs(obs, t):
         """What SAC sees: obs (..., d_obs) at step t (an int, or steps broadcast against obs's
@@ -356,8 +350,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         episode's end ("share", so that the sum stays -GW² whatever T, k and the end)."""
         C_a, b = agent_side(cfg, env, ep, expert)
         mask = b > 0  # the steps before each episode's end
-        out = solve(C_a, b)
-        r = rewards_of(C_a, out.coupling, b)  # (n, T/k), sums to -GW²
+        L = None
+        if cfg.time_alignment > 0:
+            L = cfg.time_alignment * jax.vmap(lambda b_i: gw.time_alignment_cost(a, b_i))(b)
+        out = solve(C_a, b, L)
+        r = rewards_of(C_a, out.coupling, b, L)  # (n, T/k), sums to -out.cost
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
         if cfg.step_reward == "share":
             # Spread over the steps each compared step stands for before the episode's end: fewer
