@@ -46,7 +46,9 @@ class Plan(NamedTuple):
         if self.mesh is None:
             return jax.jit(fn)
         if self.layout == "seeds":
-            return jax.jit(jax.shard_map(fn, mesh=self.mesh, in_specs=self.spec, out_specs=self.spec,
+            # fn jitted inside as well: without that call boundary, jaxlib 0.11.2's Shardy
+            # canonicaliser segfaults compiling a shard_map of vmapped mjx.step (0.10 and 0.12 do not).
+            return jax.jit(jax.shard_map(jax.jit(fn), mesh=self.mesh, in_specs=self.spec, out_specs=self.spec,
                                          check_vma=False))
         return jax.jit(fn, out_shardings=NamedSharding(self.mesh, self.spec))
 
