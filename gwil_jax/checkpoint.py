@@ -3,7 +3,7 @@
 The state is saved as its flat list of leaves: MJX data holds zero-size arrays, which orbax
 refuses to write, and restoring needs a state of the same structure anyway (`like`). Leaves
 may be left out on purpose (`save`'s `keep`, e.g. a replay buffer of a gigabyte), and then come
-back as `like` has them where `restore_latest` is told they may (`optional`).
+back as `like` has them where `restore_latest` is told they need not be there (`required`).
 """
 
 from __future__ import annotations
@@ -55,13 +55,13 @@ class CheckpointError(Exception):
     """No checkpoint of a run could be read; the message is one line for the user."""
 
 
-def restore_latest(mgr: ocp.CheckpointManager, like: Any, optional: Optional[Any] = None) -> Optional[Any]:
+def restore_latest(mgr: ocp.CheckpointManager, like: Any, required: Optional[Any] = None) -> Optional[Any]:
     """The latest readable checkpoint, restored into the structure (and shapes) of `like`; None
     if there is none. Those that cannot be read (damaged: a disk filled, a copy cut short) are
     skipped for an older one, and removed once it is read, saying so on stderr;
-    `CheckpointError` if none can be read. `optional`, a pytree of bools of like's structure,
-    marks (False) the leaves a checkpoint may lack (`save`'s `keep`): those come back as in
-    `like`; any other missing leaf makes the checkpoint unreadable.
+    `CheckpointError` if none can be read. `required`, a pytree of bools of like's structure
+    (None: all True), marks True the leaves a checkpoint must hold; those marked False
+    (`save`'s `keep`) it may lack, and they come back as in `like`.
 
     Leaves come back on the default device uncommitted, like the outputs of a jitted init: orbax's
     own arrays are committed to a device, and jit keys its cache on that, so a resumed run would
@@ -70,7 +70,7 @@ def restore_latest(mgr: ocp.CheckpointManager, like: Any, optional: Optional[Any
     if not steps:
         return None
     host = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), _pack(like))  # a numpy target: numpy back
-    required = set(_pack(like, optional))
+    required = set(_pack(like, required))
     unreadable = []
     for step in steps:
         try:

@@ -219,13 +219,13 @@ def resume_log(run_dir: str, upto_iteration: int) -> list:
     return rows
 
 
-def resumed_state(mgr, like: Any, run_dir: str, optional: Optional[Any] = None) -> Any:
+def resumed_state(mgr, like: Any, run_dir: str, required: Optional[Any] = None) -> Any:
     """`--resume`'s training state: the run's latest readable checkpoint (`checkpoint.restore_latest`,
-    leaves marked False in `optional` may be missing and come from `like`), or `like` where it has
+    leaves marked False in `required` may be missing and come from `like`), or `like` where it has
     none yet (killed before its first; said on stderr, and its log rows go with it); UsageError
     where none can be read."""
     try:
-        restored = checkpoint.restore_latest(mgr, like, optional)
+        restored = checkpoint.restore_latest(mgr, like, required)
     except checkpoint.CheckpointError as e:
         raise UsageError(f"--resume: {e}") from None
     if restored is None:

@@ -296,7 +296,7 @@ def run(args) -> dict:
     # A checkpoint may lack the buffer (--no-checkpoint-replay); a resumed run then starts it empty.
     without_replay = jax.tree.map(lambda _: True, state).replace(buffer=jax.tree.map(lambda _: False, state.buffer))
     if args.resume:
-        state = layout.place(cli.resumed_state(mgr, state, run_dir, optional=without_replay))
+        state = layout.place(cli.resumed_state(mgr, state, run_dir, required=without_replay))
         if int(np.asarray(state.iteration)[0]) > 0 and int(np.asarray(state.buffer.size).max()) == 0:
             print("--resume: the checkpoint holds no replay buffer (--no-checkpoint-replay), so it refills from "
                   "the next iteration's episodes", file=sys.stderr)

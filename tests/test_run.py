@@ -135,7 +135,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     assert f"--resume: {early} holds no checkpoint yet, so training starts over" in capsys.readouterr().err
     assert [json.loads(line)["iteration"] for line in open(early / "metrics.jsonl")] == [1]
     # --no-checkpoint-replay writes all but the replay buffer; resumed, the buffer refills from empty.
-    # A checkpoint that lacks leaves not marked optional is refused.
+    # A checkpoint that lacks leaves marked required (by default, all) is refused.
     light = tmp_path / "light"
     run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--no-video"))
     like = run.compiled(cfg, demo_path, 2, None)[2](jax.random.split(jax.random.PRNGKey(0), 2))
