@@ -70,13 +70,13 @@ def restore_latest(mgr: ocp.CheckpointManager, like: Any, required: Optional[Any
     if not steps:
         return None
     host = jax.tree.map(lambda x: np.empty(x.shape, x.dtype), _pack(like))  # a numpy target: numpy back
-    required = set(_pack(like, required))
+    required_keys = set(_pack(like, required))
     unreadable = []
     for step in steps:
         try:
             saved = _saved_keys(mgr, step)
-            if saved is not None and not required <= saved:
-                raise KeyError(f"it lacks {len(required - saved)} of the state's leaves")
+            if saved is not None and not required_keys <= saved:
+                raise KeyError(f"it lacks {len(required_keys - saved)} of the state's leaves")
             target = host if saved is None else {k: v for k, v in host.items() if k in saved}
             packed = mgr.restore(step, args=ocp.args.StandardRestore(target))
             break
