@@ -51,7 +51,7 @@ def train_and_save(out_dir: str, cfg, args, compiled: tuple, iterations: int, ev
     first too, and write metrics.jsonl, then config.json and the policies there."""
     init, iteration, evaluate = compiled
     os.makedirs(out_dir)
-    state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
+    state = init(run.seed_keys(args.seed, args.seeds))
     eval_key = jax.random.PRNGKey(args.seed + 1)  # the main job's evaluation keys
     with open(os.path.join(out_dir, "metrics.jsonl"), "w") as log:
         state = train(iteration, evaluate, state, iterations, eval_every, eval_key, log, time.time(),

@@ -54,7 +54,7 @@ def curriculum(argv=None):
     os.makedirs(a.out_dir)
     log = open(os.path.join(a.out_dir, "metrics.jsonl"), "w")
     eval_key = jax.random.PRNGKey(args.seed + 1)
-    state = init(jax.random.split(jax.random.PRNGKey(args.seed), args.seeds))
+    state = init(run.seed_keys(args.seed, args.seeds))
     t0 = time.time()
     state = train(iteration, evaluate, state, a.iterations, a.eval_every, eval_key, log, t0, label="first ",
                   fields={"phase": "first", "horizon": first.episode_length})

@@ -128,7 +128,9 @@ def parse(argv):
                         "default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="agent i of --seeds K trains from split(PRNGKey(seed), K)[i], the same key whatever K; "
+                        "agent 1 of --seed 3 is not agent 0 of --seed 4 (default 0)")
     p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
                                                "when they divide evenly, else the episodes and SAC batches")
     p.add_argument("--minutes", type=cli.positive_float,
@@ -183,6 +185,14 @@ def config_from(args) -> GWILConfig:
         return GWILConfig(**kw)
     except ValueError as e:
         raise cli.UsageError(str(e)) from None
+
+
+def seed_keys(seed: int, seeds: int) -> jax.Array:
+    """(seeds, 2) uint32 PRNG keys of the agents of `--seed seed --seeds seeds`: agent i trains from
+    `split(PRNGKey(seed), seeds)[i]`. Under jax's default threefry (`jax_threefry_partitionable`)
+    that key does not depend on `seeds`, so agent i of `--seed 3 --seeds 4` is agent i of `--seed 3
+    --seeds 2`; its agent 1 is not agent 0 of `--seed 4`, a key of its own."""
+    return jax.random.split(jax.random.PRNGKey(seed), seeds)
 
 
 @functools.lru_cache(maxsize=4)
@@ -290,8 +300,7 @@ def run(args) -> dict:
 
     from tqdm import tqdm
 
-    keys = jax.random.split(jax.random.PRNGKey(args.seed), args.seeds)
-    state = init(layout.place(keys))
+    state = init(layout.place(seed_keys(args.seed, args.seeds)))
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     # A checkpoint may lack the buffer (--no-checkpoint-replay); a resumed run then starts it empty.
     without_replay = jax.tree.map(lambda _: True, state).replace(buffer=jax.tree.map(lambda _: False, state.buffer))

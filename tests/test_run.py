@@ -493,6 +493,14 @@ def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     assert (cfg.expert_obs_dims, cfg.agent_obs_dims) == ((2, 3), (2, 3))
 
 
+def test_agent_i_of_a_seed_has_one_key_whatever_the_number_of_seeds():
+    """What experiments/README's seed labels rest on: agent i of `--seed S --seeds K` is (S, i)."""
+    np.testing.assert_array_equal(run.seed_keys(3, 4)[:2], run.seed_keys(3, 2))
+    np.testing.assert_array_equal(run.seed_keys(3, 4)[0], jax.random.split(jax.random.PRNGKey(3), 1)[0])
+    assert not np.array_equal(run.seed_keys(3, 4)[1], run.seed_keys(4, 1)[0])  # not "seed 4"
+    assert run.seed_keys(0, 5).shape == (5, 2)
+
+
 def test_pair_settings_apply_under_flags():
     """`--pair maze_reflected` brings the maze's settings; explicit flags win; other pairs keep the paper's."""
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "cpu"]))
