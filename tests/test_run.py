@@ -68,7 +68,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     # no SAC update) must leave the policy as it was, so that this is the evaluation after it.
     cfg = dataclasses.replace(run.config_from(run.parse(tiny(demo_path, run_dir))), num_iterations=1)
     _, layout, init, iteration, evaluate_ = run.compiled(cfg, demo_path, 2, None)  # the run's, cached
-    first = init(layout.place(jax.random.split(jax.random.PRNGKey(0), 2)))
+    first = init(layout.place(run.seed_keys(0, 2)))
     after, _ = iteration(first)
     chex.assert_trees_all_equal(first.agent.actor, after.agent.actor)
     ev = evaluate_(after, jax.random.split(jax.random.fold_in(jax.random.PRNGKey(1), 1), 2))
@@ -138,7 +138,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     # A checkpoint that lacks leaves marked required (by default, all) is refused.
     light = tmp_path / "light"
     run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--no-video"))
-    like = run.compiled(cfg, demo_path, 2, None)[2](jax.random.split(jax.random.PRNGKey(0), 2))
+    like = run.compiled(cfg, demo_path, 2, None)[2](run.seed_keys(0, 2))
     mgr = checkpoint.manager(str(light / "checkpoints"))
     with pytest.raises(checkpoint.CheckpointError, match="lacks"):
         checkpoint.restore_latest(mgr, like)
