@@ -7,9 +7,12 @@ deterministic episode reach it. The horizon is iteration 1's episode length (its
 never reach the goal, 0.44 from the start round a U), or a row's own `horizon` where it has one
 (`maze_horizon_curriculum.py`'s logs change it between phases). For each log this prints the
 iteration of the first of each, how many iterations had a training episode at the goal, the
-share of evaluations with one there (`eval_goal_share`), and how many of the run's seeds reached it
-in any evaluation (`seeds_at_goal` of `seeds`, from `eval/terminated_per_seed`); then the seeds'
-total over the logs given:
+share of evaluations with one there (`eval_goal_share`), how many of the run's seeds reached it
+in any evaluation (`seeds_at_goal` of `seeds`, from `eval/terminated_per_seed`), and, in logs
+that have `episode_length_per_seed` (stop 58 on), how many reached it in a training episode
+(`seeds_at_training_goal`). That bounds what a reward for reaching the goal can do (the task's
+own sparse one, `--external-reward-weight`): a seed whose episodes never get there is paid the same
+with it as without. Then the seeds' totals over the logs given:
 
     python experiments/maze_goal_discovery.py                      # every maze log shipped
     python experiments/maze_goal_discovery.py runs/maze/metrics.jsonl
@@ -34,12 +37,15 @@ def discovery(rows: list) -> dict:
     evals = [r for r in rows if "eval/terminated" in r]
     goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
     per_seed = [r["eval/terminated_per_seed"] for r in evals if "eval/terminated_per_seed" in r]
+    train_per_seed = [[length < r.get("horizon", horizon) - 1e-4 for length in r["episode_length_per_seed"]]
+                      for r in rows if "episode_length_per_seed" in r]
     return dict(iterations=rows[-1]["iteration"], horizon=horizon,
                 first_training_goal=train[0] if train else None, training_goal_iterations=len(train),
                 first_eval_goal=goal_evals[0] if goal_evals else None,
                 eval_goal_share=len(goal_evals) / max(len(evals), 1), evaluations=len(evals),
                 seeds=len(per_seed[0]) if per_seed else None,
-                seeds_at_goal=sum(any(share > 0 for share in seed) for seed in zip(*per_seed)) if per_seed else None)
+                seeds_at_goal=sum(any(share > 0 for share in seed) for seed in zip(*per_seed)) if per_seed else None,
+                seeds_at_training_goal=sum(map(any, zip(*train_per_seed))) if train_per_seed else None)
 
 
 def main(argv=None):
@@ -62,16 +68,22 @@ def main(argv=None):
         if not rows or not all(isinstance(r, dict) and {"iteration", "episode_length"} <= r.keys() for r in rows):
             p.error(f"{path} has rows without iteration and episode_length (not a gwil_jax.run metrics log)")
         table[os.path.basename(path)] = discovery(rows)
-    fmt = "{:<58} {:>6} {:>12} {:>8} {:>11} {:>13} {:>13}"
-    print(fmt.format("log", "iters", "first train", "train n", "first eval", "evals w/ goal", "seeds at goal"))
+    fmt = "{:<58} {:>6} {:>12} {:>8} {:>11} {:>13} {:>13} {:>14}"
+    print(fmt.format("log", "iters", "first train", "train n", "first eval", "evals w/ goal", "seeds at goal",
+                     "seeds in train"))
     for name, d in table.items():
         print(fmt.format(name[:58], d["iterations"], str(d["first_training_goal"] or "-"),
                          d["training_goal_iterations"], str(d["first_eval_goal"] or "-"),
                          f"{d['eval_goal_share']:.0%}", f"{d['seeds_at_goal']} of {d['seeds']}"
-                         if d["seeds"] is not None else "-"))
+                         if d["seeds"] is not None else "-",
+                         "-" if d["seeds_at_training_goal"] is None else str(d["seeds_at_training_goal"])))
     counted = [d for d in table.values() if d["seeds"] is not None]
     print(f"seeds at the goal in an evaluation: {sum(d['seeds_at_goal'] for d in counted)} of "
           f"{sum(d['seeds'] for d in counted)}, over {len(counted)} of {len(table)} logs")
+    trained = [d for d in counted if d["seeds_at_training_goal"] is not None]
+    if trained:
+        print(f"seeds at the goal in a training episode: {sum(d['seeds_at_training_goal'] for d in trained)} of "
+              f"{sum(d['seeds'] for d in trained)}, over the {len(trained)} logs with per-seed training rows")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(table, f, indent=1)

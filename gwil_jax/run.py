@@ -270,10 +270,16 @@ def config_json(cfg: GWILConfig, args) -> str:
 def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float) -> dict:
     """A metrics row's fields of one training iteration of seed-stacked `state` (after it): the
     iterations done, env steps summed over seeds, the wall-clock `seconds` since the run began and
-    this iteration's, and each training metric (`iteration`'s, each of shape [seeds]) as its mean."""
-    return {"iteration": int(np.asarray(state.iteration)[0]), "env_steps": int(np.asarray(state.env_steps).sum()),
-            "seconds": seconds, "iteration_seconds": iteration_seconds,
-            **{k: float(np.mean(v)) for k, v in metrics.items()}}
+    this iteration's, each training metric (`iteration`'s, each of shape [seeds]) as its mean, and
+    the per-seed values (`<metric>_per_seed`) of the episodes' true return and length (a maze seed
+    whose mean length is below the horizon had a sampled episode reach the goal)."""
+    fields = {"iteration": int(np.asarray(state.iteration)[0]), "env_steps": int(np.asarray(state.env_steps).sum()),
+              "seconds": seconds, "iteration_seconds": iteration_seconds,
+              **{k: float(np.mean(v)) for k, v in metrics.items()}}
+    for k in ("true_return", "episode_length"):
+        if k in metrics:
+            fields[f"{k}_per_seed"] = [float(x) for x in np.asarray(metrics[k])]
+    return fields
 
 
 def eval_fields(ev: dict) -> dict:

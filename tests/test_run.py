@@ -59,6 +59,10 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
             f"pseudo_return={last['pseudo_return']:.2f} eval_gw2={last['eval/gw2']:.4f} "
             f"true={last['eval/true_return']:.1f} sps=") in err
     assert len(rows[-1]["eval/true_return_per_seed"]) == 2
+    for r in rows:  # the training episodes' per-seed values, whose mean is the row's
+        for k in ("true_return", "episode_length"):
+            assert len(r[f"{k}_per_seed"]) == 2
+            np.testing.assert_allclose(np.mean(r[f"{k}_per_seed"]), r[k], rtol=1e-6)
     # The seed the run names is the one of lowest last-evaluation GW² (chosen without the true reward).
     assert summary["seed_by_gw2"] == int(np.argmin(rows[-1]["eval/gw2_per_seed"]))
     np.testing.assert_allclose(np.mean(rows[-1]["eval/gw2_per_seed"]), rows[-1]["eval/gw2"], rtol=1e-6)
