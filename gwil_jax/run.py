@@ -273,22 +273,22 @@ def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float)
     this iteration's, each training metric (`iteration`'s, each of shape [seeds]) as its mean, and
     the per-seed values (`<metric>_per_seed`) of the episodes' true return and length (a maze seed
     whose mean length is below the horizon had a sampled episode reach the goal)."""
-    fields = {"iteration": int(np.asarray(state.iteration)[0]), "env_steps": int(np.asarray(state.env_steps).sum()),
-              "seconds": seconds, "iteration_seconds": iteration_seconds,
-              **{k: float(np.mean(v)) for k, v in metrics.items()}}
-    for k in ("true_return", "episode_length"):
-        if k in metrics:
-            fields[f"{k}_per_seed"] = [float(x) for x in np.asarray(metrics[k])]
-    return fields
+    return {"iteration": int(np.asarray(state.iteration)[0]), "env_steps": int(np.asarray(state.env_steps).sum()),
+            "seconds": seconds, "iteration_seconds": iteration_seconds,
+            **seed_fields(metrics, ("true_return", "episode_length"))}
 
 
 def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
-    fields = {k: float(np.mean(v)) for k, v in ev.items()}
-    for k in ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/speed"):
-        if k in ev:
-            fields[f"{k}_per_seed"] = [float(x) for x in ev[k]]
+    return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/speed"))
+
+
+def seed_fields(metrics: dict, per_seed: tuple) -> dict:
+    """Each metric of shape [seeds] as its mean over seeds, and those named in `per_seed` (where
+    present) also seed by seed, as `<metric>_per_seed`."""
+    fields = {k: float(np.mean(v)) for k, v in metrics.items()}
+    fields.update({f"{k}_per_seed": [float(x) for x in np.asarray(metrics[k])] for k in per_seed if k in metrics})
     return fields
 
 

@@ -119,7 +119,7 @@ def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     no_seeds = discovery([{k: v for k, v in r.items() if k != "eval/terminated_per_seed"} for r in rows])
     assert (no_seeds["seeds_at_goal"], no_seeds["seeds"]) == (None, None)
     assert found["seeds_at_training_goal"] is None  # a log from before per-seed training rows
-    per_seed = [[300.0] * 3, [300.0, 270.0, 300.0], [300.0] * 3, [400.0, 400.0, 390.0]]  # the means above
+    per_seed = [[300.0] * 3, [300.0, 270.0, 300.0], [300.0] * 3, [400.0, 400.0, 370.0]]  # means as above
     found = discovery([dict(r, episode_length_per_seed=lengths) for r, lengths in zip(rows, per_seed)])
     assert found["seeds_at_training_goal"] == 2  # seed 1 at 300 steps, seed 2 only at the longer horizon
 
