@@ -83,7 +83,8 @@ def main(argv=None):
     trained = [d for d in counted if d["seeds_at_training_goal"] is not None]
     if trained:
         print(f"seeds at the goal in a training episode: {sum(d['seeds_at_training_goal'] for d in trained)} of "
-              f"{sum(d['seeds'] for d in trained)}, over the {len(trained)} logs with per-seed training rows")
+              f"{sum(d['seeds'] for d in trained)}, over {len(trained)} of {len(table)} logs "
+              "(those with per-seed training rows)")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
         json.dump(table, f, indent=1)
