@@ -33,11 +33,12 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def discovery(rows: list) -> dict:
     """What one run's metrics rows (dicts, in iteration order) say about reaching the goal."""
     horizon = rows[0]["episode_length"]
-    train = [r["iteration"] for r in rows if r["episode_length"] < r.get("horizon", horizon) - 1e-4]
+    ended = lambda length, row: length < row.get("horizon", horizon) - 1e-4  # noqa: E731 (in the goal)
+    train = [r["iteration"] for r in rows if ended(r["episode_length"], r)]
     evals = [r for r in rows if "eval/terminated" in r]
     goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
     per_seed = [r["eval/terminated_per_seed"] for r in evals if "eval/terminated_per_seed" in r]
-    train_per_seed = [[length < r.get("horizon", horizon) - 1e-4 for length in r["episode_length_per_seed"]]
+    train_per_seed = [[ended(length, r) for length in r["episode_length_per_seed"]]
                       for r in rows if "episode_length_per_seed" in r]
     return dict(iterations=rows[-1]["iteration"], horizon=horizon,
                 first_training_goal=train[0] if train else None, training_goal_iterations=len(train),
