@@ -33,7 +33,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 def discovery(rows: list) -> dict:
     """What one run's metrics rows (dicts, in iteration order) say about reaching the goal."""
     horizon = rows[0]["episode_length"]
-    ended = lambda length, row: length < row.get("horizon", horizon) - 1e-4  # noqa: E731 (in the goal)
+
+    def ended(length, row):  # before the horizon: in the goal
+        return length < row.get("horizon", horizon) - 1e-4
+
     train = [r["iteration"] for r in rows if ended(r["episode_length"], r)]
     evals = [r for r in rows if "eval/terminated" in r]
     goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
