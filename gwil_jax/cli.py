@@ -20,9 +20,43 @@ class UsageError(Exception):
     """Bad input from the user; reported as one line, exit status 2."""
 
 
-# The one config field a resume may change: a run may be trained on for more iterations.
-RESUMABLE_CHANGES = ("num_iterations",)
+# The config fields a resume may change: how long the run goes on, and when it evaluates and
+# checkpoints (none changes the compiled step or the training's course).
+RESUMABLE_CHANGES = ("num_iterations", "minutes", "eval_every", "checkpoint_every", "checkpoint_replay")
 LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
+
+
+def stored_config(run_dir: Optional[str]) -> dict:
+    """The config.json of the run `--resume` continues; UsageError where `--run-dir` is not given,
+    holds no run, or its config.json is damaged (the messages `run_dir_of` and `check_run_dir` give)."""
+    run_dir_of(run_dir, "", resume=True)
+    config_path = os.path.join(run_dir, "config.json")
+    if not os.path.isfile(config_path):
+        raise UsageError(f"--resume: no run to resume in {run_dir}")
+    try:
+        return read_config(config_path)
+    except UsageError as e:
+        raise UsageError(f"--resume: {e}") from None
+
+
+def config_of(cls, fields: dict, source: str = "config.json"):
+    """The frozen dataclass `cls` from its config.json form (`json_fields`': lists for tuples, a
+    dict for a nested config); a field `fields` lacks keeps its default, keys that are not fields
+    are ignored. UsageError, naming `source`, where a value does not make a valid config."""
+    kw = {}
+    for field in dataclasses.fields(cls):
+        if field.name not in fields:
+            continue
+        value, default = fields[field.name], field.default
+        if dataclasses.is_dataclass(default) and isinstance(value, dict):
+            value = config_of(type(default), value, source)
+        elif isinstance(value, list):
+            value = tuple(value)
+        kw[field.name] = value
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as e:
+        raise UsageError(f"{source} is damaged ({e})") from None
 
 
 def run_dir_of(given: Optional[str], name: str, resume: bool) -> str:
@@ -48,10 +82,12 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
             old = _with_defaults(read_config(config_path), defaults or {})
         except UsageError as e:
             raise UsageError(f"--resume: {e}") from None
-        new = json.loads(config_json)
-        kept = lambda c: {k: v for k, v in c.items() if k not in RESUMABLE_CHANGES}  # noqa: E731
-        if kept(old) != kept(new):
-            raise UsageError(f"--resume: {run_dir} was started with another config; pass the same flags")
+        old, new = _flat(old), _flat(json.loads(config_json))
+        changed = [k for k in sorted(set(old) | set(new)) if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k)]
+        if changed:
+            shown = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed)
+            raise UsageError(f"--resume: {run_dir} was started with another config ({shown}); leave those flags "
+                             "out, or pass the run's values")
         try:  # a damaged log is refused before anything is written
             read_log(os.path.join(run_dir, LOG_FILE))
         except UsageError as e:
@@ -60,6 +96,14 @@ def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Option
         raise UsageError(f"run directory {run_dir} exists; pass --resume to continue it or choose another")
     else:
         check_creatable(run_dir, "the run directory")
+
+
+def _flat(config: dict, prefix: str = "") -> dict:
+    """A config.json's fields with a nested config's as `sac.batch_size` and so on."""
+    out = {}
+    for k, v in config.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
 
 
 def check_creatable(path: str, what: str) -> None:

@@ -3,8 +3,8 @@
     python -m gwil_jax.run --pair pendulum_cartpole          # preset by device (cpu/gpu)
     python -m gwil_jax.run --pair maze_reflected              # with the pair's settings (PAIR_SETTINGS)
     python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected  # without
-    python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume
-    python -m gwil_jax.run --pair pendulum_cartpole --run-dir runs/pc --resume --iterations 200  # train on
+    python -m gwil_jax.run --run-dir runs/pc --resume                   # the run's own settings
+    python -m gwil_jax.run --run-dir runs/pc --resume --iterations 200  # train on
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
 events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
@@ -127,8 +127,8 @@ def parse(argv):
                         "elapsed fractions of their trajectories costs; a time reversal pays about W/3; "
                         "default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
-    p.add_argument("--seeds", type=int, default=1, help="independent agents trained together (vmapped)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seeds", type=int, help="independent agents trained together (vmapped; default 1)")
+    p.add_argument("--seed", type=int,
                    help="agent i of --seeds K trains from split(PRNGKey(seed), K)[i], the same key whatever K; "
                         "agent 1 of --seed 3 is not agent 0 of --seed 4 (default 0)")
     p.add_argument("--devices", type=int, help="local devices to use (default: all); seeds are split over them "
@@ -136,19 +136,51 @@ def parse(argv):
     p.add_argument("--minutes", type=cli.positive_float,
                    help="wall-clock budget of training (counted across resumes): "
                         "stop after the last iteration and evaluation that fit it")
-    p.add_argument("--eval-every", type=cli.positive_int, default=5)
-    p.add_argument("--checkpoint-every", type=cli.positive_int, default=10)
-    p.add_argument("--checkpoint-replay", action=argparse.BooleanOptionalAction, default=True,
+    p.add_argument("--eval-every", type=cli.positive_int, help="iterations between evaluations (default 5)")
+    p.add_argument("--checkpoint-every", type=cli.positive_int, help="iterations between checkpoints (default 10)")
+    p.add_argument("--checkpoint-replay", action=argparse.BooleanOptionalAction,
                    help="write the replay buffer into checkpoints (default); --no-checkpoint-replay keeps them "
                         "small (networks, optimisers, reward statistics: a few MB, not a GB), and a run resumed "
                         "from one refills its buffer from then on")
     p.add_argument("--run-dir", help="default: runs/<pair>-<timestamp>")
-    p.add_argument("--resume", action="store_true")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run-dir from its last checkpoint; a flag left out takes the run's "
+                        "value (its config.json), and one passed must agree with it, but for --iterations, "
+                        "--minutes, --eval-every, --checkpoint-every and --[no-]checkpoint-replay")
     p.add_argument("--no-video", action="store_true", help="skip the MP4 of the agent beside the expert")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    # A resumed run's config.json: the settings of `--resume --run-dir DIR` alone (`config_from`).
+    args.stored = cli.stored_config(args.run_dir) if args.resume else None
+    return with_run_fields(args)
+
+
+# config.json's fields beside GWILConfig's (`config_json`), and a new run's values of them (a
+# preset of None: the device's).
+RUN_FIELDS = dict(seeds=1, seed=0, minutes=None, eval_every=5, checkpoint_every=10, checkpoint_replay=True,
+                  demo=None, preset=None)
+
+
+def with_run_fields(args):
+    """`args` with each run field (`RUN_FIELDS`) it was not given: a resumed run's own
+    (`args.stored`), else a new run's. A shipped demo stays unnamed, so that it is found from any
+    working directory."""
+    stored = args.stored or {}
+    for name, default in RUN_FIELDS.items():
+        if getattr(args, name) is None:
+            value = stored.get(name, default)
+            if name == "demo" and value == demos.shipped_name(stored.get("expert_env")):
+                value = None
+            setattr(args, name, value)
+    if args.preset is None:  # a new run, or one started before config.json recorded its preset
+        args.preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    return args
 
 
 def config_from(args) -> GWILConfig:
+    """The run's config: the preset's with the pair's own over it, then the flags given. Resumed
+    (`args.stored`: its config.json), the run's own config, then the flags given, which
+    `cli.check_run_dir` then refuses where they differ from it; `--pair` or `--expert-env/--agent-env`
+    may be left out then."""
     if args.pair is not None and (args.expert_env or args.agent_env):
         raise cli.UsageError("pass --pair, or --expert-env with --agent-env, not both")
     if args.pair is not None:
@@ -157,6 +189,8 @@ def config_from(args) -> GWILConfig:
         expert_env, agent_env = PAIRS[args.pair]
     elif args.expert_env and args.agent_env:
         expert_env, agent_env = args.expert_env, args.agent_env
+    elif args.stored is not None and not (args.expert_env or args.agent_env):
+        expert_env, agent_env = args.stored.get("expert_env"), args.stored.get("agent_env")
     else:
         raise cli.UsageError("pass --pair, or both --expert-env and --agent-env")
     for name in (expert_env, agent_env):
@@ -164,8 +198,12 @@ def config_from(args) -> GWILConfig:
             raise cli.UsageError(f"unknown task {name!r}; known tasks: {', '.join(envs.names())}")
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be at least 1, got {args.seeds}")
-    preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    kw = {**preset_config(args.pair, preset), "expert_env": expert_env, "agent_env": agent_env}
+    if args.stored is not None:
+        stored = cli.config_of(GWILConfig, args.stored, f"--resume: {os.path.join(args.run_dir, 'config.json')}")
+        kw = {f.name: getattr(stored, f.name) for f in dataclasses.fields(stored)}
+    else:
+        kw = preset_config(args.pair, args.preset)
+    kw.update(expert_env=expert_env, agent_env=agent_env)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
                         ("agent_obs_dims", "agent_obs_dims"),
@@ -259,11 +297,12 @@ def demo_path_of(cfg: GWILConfig, args) -> str:
 
 
 def config_json(cfg: GWILConfig, args) -> str:
-    """A run directory's config.json: the config, the seeds and the demo."""
+    """A run directory's config.json: the config and the run fields (`RUN_FIELDS`: the seeds, the
+    time budget, the schedules, the preset and the demo)."""
     # A shipped demo is recorded by its place in the repository, so that a run directory can be
     # resumed from another checkout or machine.
     demo_name = args.demo or demos.shipped_name(cfg.expert_env)
-    record = dict(dataclasses.asdict(cfg), seeds=args.seeds, seed=args.seed, demo=demo_name)
+    record = {**dataclasses.asdict(cfg), **{k: getattr(args, k) for k in RUN_FIELDS}, "demo": demo_name}
     return json.dumps(record, sort_keys=True, default=str)
 
 
@@ -298,7 +337,9 @@ def run(args) -> dict:
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
     run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
     cfg_json = config_json(cfg, args)
-    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(GWILConfig()))
+    # A run field that an older config.json lacks (the preset, the budget, the schedules) counts as this call's.
+    run_fields = {k: v for k, v in json.loads(cfg_json).items() if k in RUN_FIELDS}
+    cli.check_run_dir(run_dir, cfg_json, args.resume, {**cli.json_fields(GWILConfig()), **run_fields})
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
                                                     args.seeds, args.devices)  # validates first

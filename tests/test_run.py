@@ -105,8 +105,9 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
 
     # Resuming may ask for more iterations (the same compiled step goes on); any other change is refused.
     # A config written before a field existed resumes as if it held the field's default.
+    # Nor had it the run fields added since: the preset and the time budget.
     stored = json.load(open(run_dir / "config.json"))
-    assert stored.pop("gw_coarsen") == 1
+    assert stored.pop("gw_coarsen") == 1 and stored.pop("preset") == "cpu" and stored.pop("minutes") is None
     (run_dir / "config.json").write_text(json.dumps(stored))
     # A run killed between checkpoints has logged past the last one, its last line maybe cut off:
     # the resumed run logs those iterations again, once, and counts time from the checkpoint's.
@@ -141,17 +142,19 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     # --no-checkpoint-replay writes all but the replay buffer; resumed, the buffer refills from empty.
     # A checkpoint that lacks leaves marked required (by default, all) is refused.
     light = tmp_path / "light"
-    run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--no-video"))
+    run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--minutes", "60", "--no-video"))
     like = run.compiled(cfg, demo_path, 2, None)[2](run.seed_keys(0, 2))
     mgr = checkpoint.manager(str(light / "checkpoints"))
     with pytest.raises(checkpoint.CheckpointError, match="lacks"):
         checkpoint.restore_latest(mgr, like)
     capsys.readouterr()
-    run.main(tiny(demo_path, light, "--iterations", "3", "--resume", "--no-video"))
+    run.main(tiny(demo_path, light, "--iterations", "3", "--resume", "--checkpoint-replay", "--no-video"))
     assert "the checkpoint holds no replay buffer" in capsys.readouterr().err
     rows = [json.loads(line) for line in open(light / "metrics.jsonl")]
     assert [r["iteration"] for r in rows] == [1, 2, 3] and np.isfinite(rows[-1]["sac/critic_loss"])
-    # Iteration 3's checkpoint, the buffer written again: the one iteration's episodes since the resume.
+    # A resume keeps the run's budget, and may change what its checkpoints hold: iteration 3's has
+    # the buffer again, the one iteration's episodes since the resume.
+    assert json.load(open(light / "config.json"))["minutes"] == 60
     resumed = checkpoint.restore_latest(checkpoint.manager(str(light / "checkpoints")), like)
     np.testing.assert_array_equal(resumed.buffer.size, [4 * 60] * 2)
     np.testing.assert_array_equal(resumed.iteration, [3, 3])
@@ -159,7 +162,8 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     for path in (run_dir / "checkpoints" / "5").rglob("*"):
         if path.is_file() and path.parent.name == "d":
             path.write_bytes(b"damaged")
-    run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume", "--no-video"))
+    # `--resume --run-dir DIR` alone: the pair, demo, seeds and every setting are the run's own.
+    run.main(["--run-dir", str(run_dir), "--resume", "--iterations", "8", "--no-video"])
     assert "removed checkpoint 5; resuming from 4" in capsys.readouterr().err
     assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == list(range(1, 9))
     assert checkpoint.manager(str(run_dir / "checkpoints")).all_steps() == [6, 8]
@@ -169,9 +173,16 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
         run.main(tiny(demo_path, run_dir, "--iterations", "8", "--resume", "--no-video"))
     assert capsys.readouterr().err.strip().endswith("metrics.jsonl is not a log row")
     assert json.load(open(run_dir / "config.json"))["num_iterations"] == 8
-    with pytest.raises(SystemExit):
-        run.main(tiny(demo_path, run_dir, "--iterations", "3", "--num-envs", "2", "--resume"))
-    assert "another config" in capsys.readouterr().err
+    # A flag that disagrees with the run is refused, naming what differs; --iterations and --minutes may change.
+    for flags, changed in [(tiny(demo_path, run_dir, "--iterations", "3", "--num-envs", "2"), "num_envs 4 -> 2"),
+                           (["--run-dir", str(run_dir), "--preset", "gpu", "--lr", "1e-3"],
+                            "preset 'cpu' -> 'gpu', sac.actor_lr 0.0003 -> 0.001, sac.alpha_lr 0.0003 -> 0.001, "
+                            "sac.critic_lr 0.0003 -> 0.001"),
+                           (["--run-dir", str(run_dir), "--pair", "maze_reflected"],
+                            "agent_env 'cartpole_swingup' -> 'point_mass_maze_reflected', ")]:
+        with pytest.raises(SystemExit):
+            run.main(flags + ["--resume", "--minutes", "1"])
+        assert f"was started with another config ({changed}" in capsys.readouterr().err
 
 
 def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, monkeypatch):
@@ -558,6 +569,17 @@ def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
         cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, sac=new_sac)), resume=True, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):  # without defaults, a missing field differs
         cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True)
+
+
+def test_a_config_json_gives_back_its_config():
+    cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "cpu", "--agent-obs-dims", "2,3",
+                                     "--hidden", "64,32", "--gw-epsilon", "1e-3"]))
+    assert cli.config_of(GWILConfig, json.loads(run.config_json(cfg, run.parse(["--pair", "maze_reflected"])))) == cfg
+    assert cli.config_of(GWILConfig, {"num_envs": 8}) == GWILConfig(num_envs=8)  # the rest: the defaults
+    with pytest.raises(cli.UsageError, match=r"^DIR/config.json is damaged \(num_envs must be at least 1, got -1\)$"):
+        cli.config_of(GWILConfig, {"num_envs": -1}, "DIR/config.json")
+    with pytest.raises(cli.UsageError, match="is damaged"):
+        cli.config_of(GWILConfig, {"sac": {"hidden": "wide"}})
 
 
 def test_minutes_budget_stops_on_the_last_pass_that_fits():
