@@ -20,9 +20,10 @@ class UsageError(Exception):
     """Bad input from the user; reported as one line, exit status 2."""
 
 
-# The config fields a resume may change: how long the run goes on, and when it evaluates and
-# checkpoints (none changes the compiled step or the training's course).
-RESUMABLE_CHANGES = ("num_iterations", "minutes", "eval_every", "checkpoint_every", "checkpoint_replay")
+# The config fields a resume may change: how long the run goes on, when it evaluates and
+# checkpoints, and where an expert's demo goes (none changes the compiled step or the training's course).
+RESUMABLE_CHANGES = ("num_iterations", "minutes", "eval_every", "checkpoint_every", "checkpoint_replay", "demo_out",
+                     "no_demo")
 LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 
@@ -50,13 +51,32 @@ def config_of(cls, fields: dict, source: str = "config.json"):
         value, default = fields[field.name], field.default
         if dataclasses.is_dataclass(default) and isinstance(value, dict):
             value = config_of(type(default), value, source)
-        elif isinstance(value, list):
-            value = tuple(value)
-        kw[field.name] = value
+        kw[field.name] = _tuples(value)
     try:
         return cls(**kw)
     except (TypeError, ValueError) as e:
         raise UsageError(f"{source} is damaged ({e})") from None
+
+
+def _tuples(value):
+    """JSON's lists, at any depth, as the tuples a frozen config holds."""
+    return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
+
+
+def with_run_fields(args: argparse.Namespace, fields: dict) -> argparse.Namespace:
+    """`args` with each of the run's own fields beside its config (`fields`: name -> a new run's
+    value) that it was not given: the resumed run's (`args.stored`, its config.json), else the new run's."""
+    for name, default in fields.items():
+        if getattr(args, name) is None:
+            setattr(args, name, (args.stored or {}).get(name, default))
+    return args
+
+
+def resume_defaults(config, config_json: str, fields) -> dict:
+    """`check_run_dir`'s `defaults`: a config field that an older config.json lacks counts as the
+    config class's default (`config`, an instance of it), and a run field (`fields`) as this call's."""
+    given = json.loads(config_json)
+    return {**json_fields(config), **{k: given[k] for k in fields}}
 
 
 def run_dir_of(given: Optional[str], name: str, resume: bool) -> str:

@@ -164,13 +164,10 @@ def with_run_fields(args):
     """`args` with each run field (`RUN_FIELDS`) it was not given: a resumed run's own
     (`args.stored`), else a new run's. A shipped demo stays unnamed, so that it is found from any
     working directory."""
-    stored = args.stored or {}
-    for name, default in RUN_FIELDS.items():
-        if getattr(args, name) is None:
-            value = stored.get(name, default)
-            if name == "demo" and value == demos.shipped_name(stored.get("expert_env")):
-                value = None
-            setattr(args, name, value)
+    given_demo = args.demo
+    args = cli.with_run_fields(args, RUN_FIELDS)
+    if given_demo is None and args.demo == demos.shipped_name((args.stored or {}).get("expert_env")):
+        args.demo = None
     if args.preset is None:  # a new run, or one started before config.json recorded its preset
         args.preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
     return args
@@ -337,9 +334,7 @@ def run(args) -> dict:
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
     run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
     cfg_json = config_json(cfg, args)
-    # A run field that an older config.json lacks (the preset, the budget, the schedules) counts as this call's.
-    run_fields = {k: v for k, v in json.loads(cfg_json).items() if k in RUN_FIELDS}
-    cli.check_run_dir(run_dir, cfg_json, args.resume, {**cli.json_fields(GWILConfig()), **run_fields})
+    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.resume_defaults(GWILConfig(), cfg_json, RUN_FIELDS))
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
                                                     args.seeds, args.devices)  # validates first

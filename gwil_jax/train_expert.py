@@ -1,7 +1,7 @@
 """Train a SAC expert on a task's true reward, then record its demonstration.
 
     python -m gwil_jax.train_expert --env cartpole_swingup              # preset by device
-    python -m gwil_jax.train_expert --env cartpole_swingup --run-dir runs/cp --resume
+    python -m gwil_jax.train_expert --run-dir runs/cp --resume          # the run's own settings
 
 Writes into `--run-dir`: config.json, metrics.jsonl, orbax checkpoints; at the end one
 deterministic episode (1000 steps, or until the task ends it) to
@@ -64,30 +64,53 @@ def _versions():
 def parse(argv):
     p = argparse.ArgumentParser(prog="python -m gwil_jax.train_expert", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--env", required=True, help=f"task name: {', '.join(envs.names())}")
+    p.add_argument("--env", help=f"task name: {', '.join(envs.names())}")
     p.add_argument("--preset", choices=sorted(PRESETS), help="default: gpu if a GPU is present, else cpu")
     p.add_argument("--iterations", type=int, help="override the preset's number of iterations")
     p.add_argument("--num-envs", type=int)
     p.add_argument("--updates-per-iteration", type=int)
     p.add_argument("--episode-length", type=int, help="default: the task's (1000)")
     p.add_argument("--action-repeat", type=int, help="task steps per policy step (default: per task, else 1)")
-    p.add_argument("--minutes", type=cli.positive_float, help="stop training after this wall-clock budget")
+    p.add_argument("--minutes", type=cli.positive_float,
+                   help="stop training after this wall-clock budget (of this call: a resume's own)")
     cli.add_sac_flags(p)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-every", type=cli.positive_int, default=200, help="iterations between evaluations")
-    p.add_argument("--checkpoint-every", type=cli.positive_int, default=500, help="iterations between checkpoints")
+    p.add_argument("--seed", type=int, help="default 0")
+    p.add_argument("--eval-every", type=cli.positive_int, help="iterations between evaluations (default 200)")
+    p.add_argument("--checkpoint-every", type=cli.positive_int, help="iterations between checkpoints (default 500)")
     p.add_argument("--run-dir", help="default: runs/expert-<env>-<timestamp>")
-    p.add_argument("--resume", action="store_true", help="continue the run in --run-dir from its checkpoint")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the run in --run-dir from its checkpoint; a flag left out takes the run's value "
+                        "(its config.json), and one passed must agree with it, but for --iterations, --minutes, "
+                        "the schedules and the demo's flags")
     p.add_argument("--demo-out", help="default: the repository's experiments/demos/<env>.npz")
-    p.add_argument("--no-demo", action="store_true", help="do not record a demonstration")
-    return p.parse_args(argv)
+    p.add_argument("--no-demo", action="store_true", default=None, help="do not record a demonstration")
+    args = p.parse_args(argv)
+    args.stored = cli.stored_config(args.run_dir) if args.resume else None
+    args = cli.with_run_fields(args, RUN_FIELDS)
+    if args.preset is None:  # a new run, or one started before config.json recorded its preset
+        args.preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
+    return args
+
+
+# config.json's fields beside TrainConfig's, and a new run's values of them (a preset of None: the device's).
+RUN_FIELDS = dict(seed=0, eval_every=200, checkpoint_every=500, preset=None, demo_out=None, no_demo=False)
 
 
 def config_from(args) -> train.TrainConfig:
-    if args.env not in envs.names():
-        raise cli.UsageError(f"unknown task {args.env!r}; known tasks: {', '.join(envs.names())}")
-    preset = args.preset or ("gpu" if jax.default_backend() == "gpu" else "cpu")
-    kw = dict(PRESETS[preset], **TASK_DEFAULTS.get(args.env, {}), env=args.env)
+    """The run's config: the preset's with the task's defaults over it, then the flags given.
+    Resumed (`args.stored`: its config.json), the run's own config, then the flags given, which
+    `cli.check_run_dir` then refuses where they differ from it; `--env` may be left out then."""
+    env = args.env if args.env is not None else (args.stored or {}).get("env")
+    if env is None:
+        raise cli.UsageError("pass --env TASK, the task to train on")
+    if env not in envs.names():
+        raise cli.UsageError(f"unknown task {env!r}; known tasks: {', '.join(envs.names())}")
+    if args.stored is not None:
+        stored = cli.config_of(train.TrainConfig, args.stored, f"--resume: {os.path.join(args.run_dir, 'config.json')}")
+        kw = {f.name: getattr(stored, f.name) for f in dataclasses.fields(stored)}
+    else:
+        kw = dict(PRESETS[args.preset], **TASK_DEFAULTS.get(env, {}))
+    kw["env"] = env
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"),
                         ("updates_per_iteration", "updates_per_iteration"), ("episode_length", "episode_length"),
                         ("action_repeat", "action_repeat")):
@@ -102,10 +125,11 @@ def config_from(args) -> train.TrainConfig:
 
 def run(args) -> dict:
     cfg = config_from(args)
-    run_dir = cli.run_dir_of(args.run_dir, f"expert-{args.env}", args.resume)
-    cfg_json = json.dumps(dataclasses.asdict(cfg), sort_keys=True, default=str)
-    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.json_fields(train.TrainConfig()))
-    demo_out = None if args.no_demo else args.demo_out or demos.shipped(args.env)
+    run_dir = cli.run_dir_of(args.run_dir, f"expert-{cfg.env}", args.resume)
+    cfg_json = json.dumps({**dataclasses.asdict(cfg), **{k: getattr(args, k) for k in RUN_FIELDS}}, sort_keys=True,
+                          default=str)
+    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.resume_defaults(train.TrainConfig(), cfg_json, RUN_FIELDS))
+    demo_out = None if args.no_demo else args.demo_out or demos.shipped(cfg.env)
     if demo_out is not None:
         cli.check_creatable(demo_out, "the demo")
     cli.write_config(run_dir, cfg_json)
@@ -125,7 +149,7 @@ def run(args) -> dict:
     log = open(log_path, "a")
     t_run = time.time()
     bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,
-               desc=args.env, file=sys.stderr, disable=None)
+               desc=cfg.env, file=sys.stderr, disable=None)
     with cli.StopRequest() as stop:  # Ctrl-C ends the run as a spent budget does
         for i in bar:
             state, metrics = iteration(state)
@@ -148,14 +172,14 @@ def run(args) -> dict:
     wall = time.time() - t0  # this run and the ones it resumed
     if scores is None:
         scores = {k: float(v) for k, v in evaluate(state, eval_key).items()}
-    summary = {"env": args.env, "eval_return": scores["eval/return"], "eval_terminated": scores["eval/terminated"],
+    summary = {"env": cfg.env, "eval_return": scores["eval/return"], "eval_terminated": scores["eval/terminated"],
                "iterations": int(state.iteration),
                "env_steps": int(state.env_steps), "train_seconds": wall, "run_dir": run_dir,
                "interrupted": stop.requested}
     if demo_out is not None and not stop.requested:  # no demo from an expert stopped by hand
         ep = jax.device_get(record(state, jax.random.PRNGKey(args.seed + 20_000)))
         n = int(ep["valid"].sum())
-        meta = {"env": args.env, "return": float(ep["reward"][:n].sum()), "seed": args.seed,
+        meta = {"env": cfg.env, "return": float(ep["reward"][:n].sum()), "seed": args.seed,
                 "training_env_steps": int(state.env_steps), "training_iterations": int(state.iteration),
                 "wall_clock_s": wall, "device": jax.devices()[0].device_kind, "versions": _versions(),
                 "config": json.loads(cfg_json)}

@@ -105,7 +105,12 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, ctrl_c_
     # As if killed later, before the next checkpoint: a row past it and a line cut off mid-write.
     with open(os.path.join(parts, "metrics.jsonl"), "a") as f:
         f.write(json.dumps({"iteration": 2, "seconds": 1e6}) + '\n{"iteration": 3, "sec')
-    train_expert.main(TINY + ["--run-dir", parts, "--resume", "--no-demo"])
+    # `--resume --run-dir DIR` alone: the task, seed, schedules and --no-demo are the run's own.
+    train_expert.main(["--run-dir", parts, "--resume"])
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]).get("demo") is None
+    with pytest.raises(SystemExit):  # a flag that disagrees with the run is refused, naming what differs
+        train_expert.main(["--run-dir", parts, "--resume", "--seed", "4"])
+    assert "was started with another config (seed 3 -> 4);" in capsys.readouterr().err
     rows = [json.loads(line) for line in open(os.path.join(parts, "metrics.jsonl"))]
     assert [r["iteration"] for r in rows] == [2, 4] and all(r["seconds"] < 1e5 for r in rows)
     cfg = train_expert.config_from(train_expert.parse(TINY))
@@ -150,6 +155,9 @@ def test_expert_resume_needs_the_run_dir(capsys):
         train_expert.main(TINY + ["--resume"])
     assert exit_info.value.code == 2
     assert capsys.readouterr().err.strip() == "error: --resume continues the run in --run-dir DIR: pass it"
+    with pytest.raises(SystemExit):  # a new run names its task
+        train_expert.main(TINY[2:])
+    assert capsys.readouterr().err.strip() == "error: pass --env TASK, the task to train on"
 
 
 def test_existing_run_dir_without_resume_is_refused_and_untouched(tmp_path, capsys):
