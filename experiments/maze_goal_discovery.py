@@ -2,17 +2,20 @@
 
 The maze's episodes end only in the goal disc, so a logged iteration whose mean training-episode
 length (`episode_length`: over its episodes and seeds) falls below the horizon had at least one
-stochastic-policy episode reach the goal; an evaluation whose `eval/terminated` is above 0 had a
-deterministic episode reach it. The horizon is iteration 1's episode length (its random actions
-never reach the goal, 0.44 from the start round a U), or a row's own `horizon` where it has one
-(`maze_horizon_curriculum.py`'s logs change it between phases). For each log this prints the
-iteration of the first of each, how many iterations had a training episode at the goal, the
-share of evaluations with one there (`eval_goal_share`), how many of the run's seeds reached it
-in any evaluation (`seeds_at_goal` of `seeds`, from `eval/terminated_per_seed`), and, in logs
-that have `episode_length_per_seed` (stop 58 on), how many reached it in a training episode
-(`seeds_at_training_goal`). That bounds what a reward for reaching the goal can do (the task's
-own sparse one, `--external-reward-weight`): a seed whose episodes never get there is paid the same
-with it as without. Then the seeds' totals over the logs given:
+stochastic-policy episode reach the goal; so had one whose training true return (`true_return`:
+the task's sparse reward, 1 on the step the goal is reached) is above 0, which also counts an
+episode that reached it on the horizon's last step, where its length is the horizon's; an
+evaluation whose `eval/terminated` is above 0 had a deterministic episode reach it. The horizon is
+iteration 1's episode length (its random actions never reach the goal, 0.44 from the start round a
+U), or a row's own `horizon` where it has one (`maze_horizon_curriculum.py`'s logs change it
+between phases). For each log this prints the iteration of the first of each, how many iterations
+had a training episode at the goal, the share of evaluations with one there (`eval_goal_share`),
+how many of the run's seeds reached it in any evaluation (`seeds_at_goal` of `seeds`, from
+`eval/terminated_per_seed`), and, in logs that have `episode_length_per_seed` (stop 58 on), how
+many reached it in a training episode (`seeds_at_training_goal`). That bounds what a reward for
+reaching the goal can do (the task's own sparse one, `--external-reward-weight`): a seed whose
+episodes never get there is paid the same with it as without. Then the seeds' totals over the logs
+given:
 
     python experiments/maze_goal_discovery.py                      # every maze log shipped
     python experiments/maze_goal_discovery.py runs/maze/metrics.jsonl
@@ -34,14 +37,16 @@ def discovery(rows: list) -> dict:
     """What one run's metrics rows (dicts, in iteration order) say about reaching the goal."""
     horizon = rows[0]["episode_length"]
 
-    def ended(length, row):  # before the horizon: in the goal
-        return length < row.get("horizon", horizon) - 1e-4
+    def reached(length, true_return, row):  # ended before the horizon, or paid the goal's reward
+        return length < row.get("horizon", horizon) - 1e-4 or true_return > 0
 
-    train = [r["iteration"] for r in rows if ended(r["episode_length"], r)]
+    train = [r["iteration"] for r in rows if reached(r["episode_length"], r.get("true_return", 0.0), r)]
     evals = [r for r in rows if "eval/terminated" in r]
     goal_evals = [r["iteration"] for r in evals if r["eval/terminated"] > 0]
     per_seed = [r["eval/terminated_per_seed"] for r in evals if "eval/terminated_per_seed" in r]
-    train_per_seed = [[ended(length, r) for length in r["episode_length_per_seed"]]
+    train_per_seed = [[reached(length, ret, r) for length, ret in
+                       zip(r["episode_length_per_seed"],
+                           r.get("true_return_per_seed") or [0.0] * len(r["episode_length_per_seed"]))]
                       for r in rows if "episode_length_per_seed" in r]
     return dict(iterations=rows[-1]["iteration"], horizon=horizon,
                 first_training_goal=train[0] if train else None, training_goal_iterations=len(train),

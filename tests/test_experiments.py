@@ -122,6 +122,13 @@ def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     per_seed = [[300.0] * 3, [300.0, 270.0, 300.0], [300.0] * 3, [400.0, 400.0, 370.0]]  # means as above
     found = discovery([dict(r, episode_length_per_seed=lengths) for r, lengths in zip(rows, per_seed)])
     assert found["seeds_at_training_goal"] == 2  # seed 1 at 300 steps, seed 2 only at the longer horizon
+    # An episode that reaches the goal on the horizon's last step lasts the horizon: its reward tells.
+    last_step = [dict(r, true_return=0.0, true_return_per_seed=[0.0] * 3,
+                      episode_length_per_seed=lengths) for r, lengths in zip(rows, per_seed)]
+    last_step[0].update(true_return=0.25, true_return_per_seed=[0.75, 0.0, 0.0])  # seed 0, at step 300
+    found = discovery(last_step)
+    assert (found["first_training_goal"], found["training_goal_iterations"]) == (1, 3)
+    assert found["seeds_at_training_goal"] == 3
 
 
 def test_seed_selection_copies_the_lowest_gw2_seed_over_the_highest_and_keeps_every_key():
