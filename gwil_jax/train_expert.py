@@ -72,7 +72,7 @@ def parse(argv):
     p.add_argument("--episode-length", type=int, help="default: the task's (1000)")
     p.add_argument("--action-repeat", type=int, help="task steps per policy step (default: per task, else 1)")
     p.add_argument("--minutes", type=cli.positive_float,
-                   help="stop training after this wall-clock budget (of this call: a resume's own)")
+                   help="stop training after this wall-clock budget (counted across resumes)")
     cli.add_sac_flags(p)
     p.add_argument("--seed", type=int, help="default 0")
     p.add_argument("--eval-every", type=cli.positive_int, help="iterations between evaluations (default 200)")
@@ -93,7 +93,8 @@ def parse(argv):
 
 
 # config.json's fields beside TrainConfig's, and a new run's values of them (a preset of None: the device's).
-RUN_FIELDS = dict(seed=0, eval_every=200, checkpoint_every=500, preset=None, demo_out=None, no_demo=False)
+RUN_FIELDS = dict(seed=0, minutes=None, eval_every=200, checkpoint_every=500, preset=None, demo_out=None,
+                  no_demo=False)
 
 
 def config_from(args) -> train.TrainConfig:
@@ -147,7 +148,6 @@ def run(args) -> dict:
     rows = cli.resume_log(run_dir, start_iter) if args.resume else []
     t0, scores = time.time() - (rows[-1]["seconds"] if rows else 0.0), None  # seconds count across resumes
     log = open(log_path, "a")
-    t_run = time.time()
     bar = tqdm(range(start_iter, cfg.num_iterations), initial=start_iter, total=cfg.num_iterations,
                desc=cfg.env, file=sys.stderr, disable=None)
     with cli.StopRequest() as stop:  # Ctrl-C ends the run as a spent budget does
@@ -164,7 +164,7 @@ def run(args) -> dict:
             if done % args.checkpoint_every == 0:
                 policy.save(run_dir, state.agent.actor)  # as the main job does: a killed run's policy loads
                 checkpoint.save(mgr, done, state)
-            if stop.requested or args.minutes is not None and time.time() - t_run > 60 * args.minutes:
+            if stop.requested or args.minutes is not None and time.time() - t0 > 60 * args.minutes:
                 break
     bar.close()
     checkpoint.save(mgr, int(state.iteration), state)

@@ -102,12 +102,15 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, ctrl_c_
     # Interrupted after the first iteration (a budget of 60 µs), then resumed to the end.
     train_expert.main(TINY + ["--run-dir", parts, "--minutes", "1e-6", "--no-demo"])
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["iterations"] == 1
+    # `--resume --run-dir DIR` alone: the task, seed, schedules, --no-demo and the budget are the
+    # run's own; the budget counts across resumes, so, spent, it stops after one more iteration.
+    train_expert.main(["--run-dir", parts, "--resume"])
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["iterations"] == 2 and summary.get("demo") is None
     # As if killed later, before the next checkpoint: a row past it and a line cut off mid-write.
     with open(os.path.join(parts, "metrics.jsonl"), "a") as f:
-        f.write(json.dumps({"iteration": 2, "seconds": 1e6}) + '\n{"iteration": 3, "sec')
-    # `--resume --run-dir DIR` alone: the task, seed, schedules and --no-demo are the run's own.
-    train_expert.main(["--run-dir", parts, "--resume"])
-    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]).get("demo") is None
+        f.write(json.dumps({"iteration": 3, "seconds": 1e6}) + '\n{"iteration": 4, "sec')
+    train_expert.main(["--run-dir", parts, "--resume", "--minutes", "60"])  # a resume may change the budget
     with pytest.raises(SystemExit):  # a flag that disagrees with the run is refused, naming what differs
         train_expert.main(["--run-dir", parts, "--resume", "--seed", "4"])
     assert "was started with another config (seed 3 -> 4);" in capsys.readouterr().err
