@@ -29,7 +29,7 @@ LOG_FILE = "metrics.jsonl"  # a run's log, one JSON row per logged iteration
 
 def stored_config(run_dir: Optional[str]) -> dict:
     """The config.json of the run `--resume` continues; UsageError where `--run-dir` is not given,
-    holds no run, or its config.json is damaged (the messages `run_dir_of` and `check_run_dir` give)."""
+    holds no run, or its config.json is damaged."""
     run_dir_of(run_dir, "", resume=True)
     config_path = os.path.join(run_dir, "config.json")
     if not os.path.isfile(config_path):
@@ -58,18 +58,35 @@ def config_of(cls, fields: dict, source: str = "config.json"):
         raise UsageError(f"{source} is damaged ({e})") from None
 
 
+def resumed_fields(cls, args: argparse.Namespace) -> dict:
+    """The fields of the resumed run's config (`args.stored`, read from `args.run_dir`) as a `cls`
+    holds them, checked to make one (`config_of`)."""
+    config = config_of(cls, args.stored, f"--resume: {os.path.join(args.run_dir, 'config.json')}")
+    return {f.name: getattr(config, f.name) for f in dataclasses.fields(config)}
+
+
 def _tuples(value):
     """JSON's lists, at any depth, as the tuples a frozen config holds."""
     return tuple(_tuples(v) for v in value) if isinstance(value, list) else value
 
 
 def with_run_fields(args: argparse.Namespace, fields: dict) -> argparse.Namespace:
-    """`args` with each of the run's own fields beside its config (`fields`: name -> a new run's
-    value) that it was not given: the resumed run's (`args.stored`, its config.json), else the new run's."""
+    """Parsed `args` with `stored`, the config.json of the run `--resume` continues (None for a new
+    run), and each of the run's own fields beside its config (`fields`: name -> a new run's value,
+    or a function giving it) that it was not given: the resumed run's, else the new run's."""
+    args.stored = stored_config(args.run_dir) if args.resume else None
+    stored = args.stored or {}
     for name, default in fields.items():
         if getattr(args, name) is None:
-            setattr(args, name, (args.stored or {}).get(name, default))
+            setattr(args, name, stored[name] if name in stored else default() if callable(default) else default)
     return args
+
+
+def device_preset() -> str:
+    """A new run's preset: gpu where jax has a GPU, else cpu."""
+    import jax
+
+    return "gpu" if jax.default_backend() == "gpu" else "cpu"
 
 
 def resume_defaults(config, config_json: str, fields) -> dict:
@@ -89,20 +106,14 @@ def run_dir_of(given: Optional[str], name: str, resume: bool) -> str:
     return os.path.join("runs", f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def check_run_dir(run_dir: str, config_json: str, resume: bool, defaults: Optional[dict] = None) -> None:
-    """A new run needs a new directory that can be created; `--resume` needs one started with the
-    same config, up to `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a
-    last one cut off by a kill. A field that the stored config lacks (written before the field
-    existed) counts as its value in `defaults`."""
-    config_path = os.path.join(run_dir, "config.json")
-    if resume:
-        if not os.path.isfile(config_path):
-            raise UsageError(f"--resume: no run to resume in {run_dir}")
-        try:
-            old = _with_defaults(read_config(config_path), defaults or {})
-        except UsageError as e:
-            raise UsageError(f"--resume: {e}") from None
-        old, new = _flat(old), _flat(json.loads(config_json))
+def check_run_dir(run_dir: str, config_json: str, stored: Optional[dict], defaults: Optional[dict] = None) -> None:
+    """A new run (`stored` None) needs a new directory that can be created; `--resume` needs the
+    run's config.json (`stored`, as `stored_config` read it) to be the same config, up to
+    `RESUMABLE_CHANGES`, and a log (`LOG_FILE`) whose lines are rows, but for a last one cut off by
+    a kill. A field that the stored config lacks (written before the field existed) counts as its
+    value in `defaults`."""
+    if stored is not None:
+        old, new = _flat(_with_defaults(stored, defaults or {})), _flat(json.loads(config_json))
         changed = [k for k in sorted(set(old) | set(new)) if k not in RESUMABLE_CHANGES and old.get(k) != new.get(k)]
         if changed:
             shown = ", ".join(f"{k} {old.get(k)!r} -> {new.get(k)!r}" for k in changed)

@@ -148,28 +148,22 @@ def parse(argv):
                         "value (its config.json), and one passed must agree with it, but for --iterations, "
                         "--minutes, --eval-every, --checkpoint-every and --[no-]checkpoint-replay")
     p.add_argument("--no-video", action="store_true", help="skip the MP4 of the agent beside the expert")
-    args = p.parse_args(argv)
-    # A resumed run's config.json: the settings of `--resume --run-dir DIR` alone (`config_from`).
-    args.stored = cli.stored_config(args.run_dir) if args.resume else None
-    return with_run_fields(args)
+    return with_run_fields(p.parse_args(argv))
 
 
-# config.json's fields beside GWILConfig's (`config_json`), and a new run's values of them (a
-# preset of None: the device's).
+# config.json's fields beside GWILConfig's (`config_json`), and a new run's values of them.
 RUN_FIELDS = dict(seeds=1, seed=0, minutes=None, eval_every=5, checkpoint_every=10, checkpoint_replay=True,
-                  demo=None, preset=None)
+                  demo=None, preset=cli.device_preset)
 
 
 def with_run_fields(args):
-    """`args` with each run field (`RUN_FIELDS`) it was not given: a resumed run's own
-    (`args.stored`), else a new run's. A shipped demo stays unnamed, so that it is found from any
-    working directory."""
+    """`args` with each run field (`RUN_FIELDS`) it was not given: a resumed run's own (the
+    settings of `--resume --run-dir DIR` alone; `args.stored` is its config.json), else a new
+    run's. A shipped demo stays unnamed, so that it is found from any working directory."""
     given_demo = args.demo
     args = cli.with_run_fields(args, RUN_FIELDS)
     if given_demo is None and args.demo == demos.shipped_name((args.stored or {}).get("expert_env")):
         args.demo = None
-    if args.preset is None:  # a new run, or one started before config.json recorded its preset
-        args.preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
     return args
 
 
@@ -196,8 +190,7 @@ def config_from(args) -> GWILConfig:
     if args.seeds < 1:
         raise cli.UsageError(f"--seeds must be at least 1, got {args.seeds}")
     if args.stored is not None:
-        stored = cli.config_of(GWILConfig, args.stored, f"--resume: {os.path.join(args.run_dir, 'config.json')}")
-        kw = {f.name: getattr(stored, f.name) for f in dataclasses.fields(stored)}
+        kw = cli.resumed_fields(GWILConfig, args)
     else:
         kw = preset_config(args.pair, args.preset)
     kw.update(expert_env=expert_env, agent_env=agent_env)
@@ -334,7 +327,7 @@ def run(args) -> dict:
     pair = args.pair or f"{cfg.expert_env}-{cfg.agent_env}"
     run_dir = cli.run_dir_of(args.run_dir, pair, args.resume)
     cfg_json = config_json(cfg, args)
-    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.resume_defaults(GWILConfig(), cfg_json, RUN_FIELDS))
+    cli.check_run_dir(run_dir, cfg_json, args.stored, cli.resume_defaults(GWILConfig(), cfg_json, RUN_FIELDS))
     # The compiled step does not depend on the run's length, so resuming for more iterations reuses it.
     g, layout, init, iteration, evaluate = compiled(dataclasses.replace(cfg, num_iterations=1), demo_path,
                                                     args.seeds, args.devices)  # validates first

@@ -84,17 +84,12 @@ def parse(argv):
                         "the schedules and the demo's flags")
     p.add_argument("--demo-out", help="default: the repository's experiments/demos/<env>.npz")
     p.add_argument("--no-demo", action="store_true", default=None, help="do not record a demonstration")
-    args = p.parse_args(argv)
-    args.stored = cli.stored_config(args.run_dir) if args.resume else None
-    args = cli.with_run_fields(args, RUN_FIELDS)
-    if args.preset is None:  # a new run, or one started before config.json recorded its preset
-        args.preset = "gpu" if jax.default_backend() == "gpu" else "cpu"
-    return args
+    return cli.with_run_fields(p.parse_args(argv), RUN_FIELDS)
 
 
-# config.json's fields beside TrainConfig's, and a new run's values of them (a preset of None: the device's).
-RUN_FIELDS = dict(seed=0, minutes=None, eval_every=200, checkpoint_every=500, preset=None, demo_out=None,
-                  no_demo=False)
+# config.json's fields beside TrainConfig's, and a new run's values of them.
+RUN_FIELDS = dict(seed=0, minutes=None, eval_every=200, checkpoint_every=500, preset=cli.device_preset,
+                  demo_out=None, no_demo=False)
 
 
 def config_from(args) -> train.TrainConfig:
@@ -107,8 +102,7 @@ def config_from(args) -> train.TrainConfig:
     if env not in envs.names():
         raise cli.UsageError(f"unknown task {env!r}; known tasks: {', '.join(envs.names())}")
     if args.stored is not None:
-        stored = cli.config_of(train.TrainConfig, args.stored, f"--resume: {os.path.join(args.run_dir, 'config.json')}")
-        kw = {f.name: getattr(stored, f.name) for f in dataclasses.fields(stored)}
+        kw = cli.resumed_fields(train.TrainConfig, args)
     else:
         kw = dict(PRESETS[args.preset], **TASK_DEFAULTS.get(env, {}))
     kw["env"] = env
@@ -129,7 +123,7 @@ def run(args) -> dict:
     run_dir = cli.run_dir_of(args.run_dir, f"expert-{cfg.env}", args.resume)
     cfg_json = json.dumps({**dataclasses.asdict(cfg), **{k: getattr(args, k) for k in RUN_FIELDS}}, sort_keys=True,
                           default=str)
-    cli.check_run_dir(run_dir, cfg_json, args.resume, cli.resume_defaults(train.TrainConfig(), cfg_json, RUN_FIELDS))
+    cli.check_run_dir(run_dir, cfg_json, args.stored, cli.resume_defaults(train.TrainConfig(), cfg_json, RUN_FIELDS))
     demo_out = None if args.no_demo else args.demo_out or demos.shipped(cfg.env)
     if demo_out is not None:
         cli.check_creatable(demo_out, "the demo")

@@ -561,14 +561,15 @@ def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
     older = {k: v for k, v in cfg.items() if k != "gw_coarsen"}  # written before the field existed
     older["sac"] = {k: v for k, v in cfg["sac"].items() if k != "target_entropy_per_dim"}  # nested too
     (tmp_path / "config.json").write_text(json.dumps(older))
-    cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True, defaults=cfg)
+    stored = cli.stored_config(str(tmp_path))
+    cli.check_run_dir(str(tmp_path), json.dumps(cfg), stored, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):
-        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, gw_coarsen=2)), resume=True, defaults=cfg)
+        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, gw_coarsen=2)), stored, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):
         new_sac = dict(cfg["sac"], target_entropy_per_dim=0.0)
-        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, sac=new_sac)), resume=True, defaults=cfg)
+        cli.check_run_dir(str(tmp_path), json.dumps(dict(cfg, sac=new_sac)), stored, defaults=cfg)
     with pytest.raises(cli.UsageError, match="another config"):  # without defaults, a missing field differs
-        cli.check_run_dir(str(tmp_path), json.dumps(cfg), resume=True)
+        cli.check_run_dir(str(tmp_path), json.dumps(cfg), stored)
 
 
 def test_a_config_json_gives_back_its_config():
