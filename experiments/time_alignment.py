@@ -1,4 +1,4 @@
-"""Would a time-alignment term rank the agent domain's expert first? Fused GW, ranked by POT.
+"""Would a linear term, time alignment or a start anchor, rank the agent domain's expert first? Fused GW.
 
 GW cannot tell a trajectory from its isometric images. For pendulum → cartpole two of them are
 reachable from the hanging start: flipping the pole's height (cos θ → −cos θ) together with
@@ -17,8 +17,16 @@ by the demo's).
     python experiments/time_alignment.py --policy experiments/policies/pendulum_cartpole-h100-uniform \\
         --policy experiments/policies/pendulum_cartpole-h100-ramp
 
-Only a ranking: the main job has no such term yet. Writes JSON (default
-experiments/results/time_alignment_<pair>.json).
+`--term start` swaps the time cost for a start anchor, M_ij = (D_E(i, 0) − D_A(j, 0))²: each step's
+distance from its own trajectory's first step (in the units of its distance matrix), compared
+across the domains. Both episodes start in their task's initial state, so it charges the
+coupling for matching the demo's upright rest, far from its hanging start, with a hanging rest
+near the agent's, and for the time-reversed swing; an isometric copy from the same start still
+pays 0, as Theorem 1 asks. Unlike the time term it leaves the pace free.
+
+A ranking only (the main job has the time term as `--time-alignment W`, W = (1 − α) / α, and no
+start anchor). Writes JSON (default experiments/results/time_alignment_<pair>.json, with
+`--term start` …/start_anchor_<pair>.json).
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ import argparse
 import json
 import os
 import sys
+from typing import Tuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -40,20 +49,32 @@ from gwil_jax import cli, demos, gw, run  # noqa: E402
 from gwil_jax.gwil import check_obs_dims, compared_obs, feature_spread  # noqa: E402
 
 
-def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float) -> float:
-    """GW² of the fused-GW plan between uniform measures on C_e (n, n) and C_a (m, m), with the
-    time-alignment cost M_ij = (t_i / n − t_j / m)² weighted 1 − alpha (alpha = 1: plain GW)."""
+def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str) -> np.ndarray:
+    """(n, m) cost of matching expert step i with agent step j, from the distance matrices C_e
+    (n, n) and C_a (m, m) of two trajectories: "time", (t_i / n − t_j / m)² with t the step's
+    midpoint; "start", (C_e[i, 0] − C_a[j, 0])², each step's distance from its trajectory's start."""
+    n, m = len(C_e), len(C_a)
+    if term == "time":
+        u_e, u_a = (np.arange(n) + 0.5) / n, (np.arange(m) + 0.5) / m
+    else:
+        u_e, u_a = C_e[:, 0], C_a[:, 0]
+    return (u_e[:, None] - u_a[None]) ** 2
+
+
+def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float, term: str = "time") -> Tuple[float, float]:
+    """GW² of the fused-GW plan θ between uniform measures on C_e (n, n) and C_a (m, m), with the
+    `linear_cost` M of `term` weighted 1 − alpha (alpha = 1: plain GW), and <M, θ>."""
     import ot
 
     n, m = len(C_e), len(C_a)
     p, q = ot.unif(n), ot.unif(m)
+    M = linear_cost(C_e, C_a, term)
     if alpha == 1.0:
         plan = ot.gromov.gromov_wasserstein(C_e, C_a, p, q, "square_loss")
     else:
-        t_e, t_a = (np.arange(n) + 0.5) / n, (np.arange(m) + 0.5) / m
-        plan = ot.gromov.fused_gromov_wasserstein((t_e[:, None] - t_a[None]) ** 2, C_e, C_a, p, q, "square_loss",
-                                                  alpha=alpha)
-    return float(ot.gromov.gwloss(*ot.gromov.init_matrix(C_e, C_a, plan.sum(1), plan.sum(0), "square_loss"), plan))
+        plan = ot.gromov.fused_gromov_wasserstein(M, C_e, C_a, p, q, "square_loss", alpha=alpha)
+    gw2 = ot.gromov.gwloss(*ot.gromov.init_matrix(C_e, C_a, plan.sum(1), plan.sum(0), "square_loss"), plan)
+    return float(gw2), float(np.sum(M * plan))
 
 
 def main(argv=None):
@@ -67,6 +88,8 @@ def main(argv=None):
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare")
     p.add_argument("--distance-scale", choices=["own", "expert"], default="own",
                    help="divide each trajectory's distances by its own max (the paper) or by the demo's")
+    p.add_argument("--term", choices=["time", "start"], default="time",
+                   help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
@@ -98,10 +121,13 @@ def main(argv=None):
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims")
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
-        table[name] = {"true_return": float(ret), **{f"alpha={a}": fused_gw2(C_e, C_a, a) for a in alphas}}
+        table[name] = {"true_return": float(ret)}
+        for a in alphas:  # GW² of the plan, and the fused objective it minimises
+            gw2, linear = fused_gw2(C_e, C_a, a, args.term)
+            table[name][f"alpha={a}"], table[name][f"alpha={a} objective"] = gw2, a * gw2 + (1 - a) * linear
     cols = [f"alpha={a}" for a in alphas]
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
-    print(f"GW² of the fused-GW plan to the {expert_env} demo, every {args.subsample}th step, "
+    print(f"GW² of the fused-GW plan ({args.term} term) to the {expert_env} demo, every {args.subsample}th step, "
           f"{'state-action' if args.state_action else 'state'} features, dims compared: demo "
           f"{args.expert_obs_dims or 'all'}, agent {args.agent_obs_dims or 'all'}, distances scaled by the "
           f"{args.distance_scale} max; lowest per column *")
@@ -109,18 +135,20 @@ def main(argv=None):
     for name, row in table.items():
         print(f"{name:48s} {row['true_return']:7.0f} "
               + " ".join(f"{row[c]:10.4f}{'*' if best[c] == name else ' '}" for c in cols))
-    if AGENT_EXPERT in table:  # the expert's margin: the runner-up's GW² over the expert's (> 1: ranked first)
+    if AGENT_EXPERT in table:  # the expert's margin: the runner-up's value over the expert's (> 1: ranked first)
         margins = {c: min(v[c] for n, v in table.items() if n != AGENT_EXPERT) / table[AGENT_EXPERT][c]
-                   for c in cols}
-        print("runner-up / expert: " + ", ".join(f"{c}: {v:.2f}" for c, v in margins.items()))
+                   for c in cols + [f"{c} objective" for c in cols]}
+        for what, suffix in (("GW²", ""), ("fused objective", " objective")):
+            print(f"runner-up / expert, {what}: " + ", ".join(f"{c}: {margins[c + suffix]:.2f}" for c in cols))
     else:
         margins = None
-    out = args.out or os.path.join("experiments", "results", f"time_alignment_{args.pair}.json")
+    stem = "time_alignment" if args.term == "time" else "start_anchor"
+    out = args.out or os.path.join("experiments", "results", f"{stem}_{args.pair}.json")
     os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "subsample": args.subsample, "state_action": args.state_action,
                    "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
-                   "distance_scale": args.distance_scale, "alphas": alphas, "table": table,
+                   "distance_scale": args.distance_scale, "term": args.term, "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 
 

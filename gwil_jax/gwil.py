@@ -129,6 +129,13 @@ class GWILConfig:
     # alone scores a cartpole that rests and then swings up like a swing-up (experiments/README.md,
     # "A time-alignment term"). 0: off (the paper's).
     time_alignment: float = 0.0
+    # Weight w of a start anchor in every GW problem: the solver minimises GW² + w <L, θ>, L_ij the
+    # squared difference of expert step i's and agent step j's distances from their own
+    # trajectory's first step (`gw.start_anchor_cost`, in the units of each distance matrix; w = 4
+    # weighs it as POT's fused GW at alpha = 0.2). Both tasks start at rest, so it charges a
+    # coupling that matches the demo's upright rest with a hanging pole; the pace stays free.
+    # 0: off (the paper's).
+    start_anchor: float = 0.0
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
     replay_capacity: int = 1_000_000
@@ -163,7 +170,7 @@ class GWILConfig:
         if -(-compared // self.gw_coarsen) < 2:
             raise ValueError(f"gw_coarsen {self.gw_coarsen} leaves one coarse step of the {compared} compared "
                              "in each episode: GW needs at least 2")
-        for name in ("time_feature", "time_alignment"):
+        for name in ("time_feature", "time_alignment", "start_anchor"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.external_reward_weight):
@@ -338,22 +345,19 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), (jax.random.split(k_steps, T), jnp.arange(T)))
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
-    def gw_rewards(ep):
-        """Pseudo-rewards (n, T) and the GW solutions (`GWOutput`, leaves (n, ...)) of a batch of
-        episodes; with `time_alignment` the outputs' cost includes its term (`linear_term`).
-
-        Agent step j gets its share of -GW² divided by its mass b_j ("distortion"), times the mean
-        mass ("share": with the uniform measure exactly the paper's reward, Σ_j r_j = -GW²). Over
-        the mass, so that under the ramp late steps are not penalised more for their larger mass
-        (SAC does not observe time). A subsampled step's reward is given to each of the k steps it
-        stands for as a per-step rate ("distortion"), or split among those of them before the
-        episode's end ("share", so that the sum stays -GW² whatever T, k and the end)."""
-        C_a, b = agent_side(cfg, env, ep, expert)
-        mask = b > 0  # the steps before each episode's end
-        L = None
+    def fused_terms(C_a, b):
+        """name → (n, T_E/k, T/k) weighted linear cost of each fused term the config turns on."""
+        terms = {}
         if cfg.time_alignment > 0:
-            L = cfg.time_alignment * jax.vmap(lambda b_i: gw.time_alignment_cost(a, b_i))(b)
-        out = solve(C_a, b, L)
+            terms["time_term"] = cfg.time_alignment * jax.vmap(lambda b_i: gw.time_alignment_cost(a, b_i))(b)
+        if cfg.start_anchor > 0:
+            terms["anchor_term"] = cfg.start_anchor * jax.vmap(
+                lambda C_i, b_i: gw.start_anchor_cost(C_e, C_i, a, b_i))(C_a, b)
+        return terms
+
+    def pseudo_rewards(ep, C_a, b, L, out):
+        """(n, T) pseudo-rewards of episodes `ep` from their GW solutions `out` (see `gw_rewards`)."""
+        mask = b > 0  # the steps before each episode's end
         r = rewards_of(C_a, out.coupling, b, L)  # (n, T/k), sums to -out.cost
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
         if cfg.step_reward == "share":
@@ -363,7 +367,29 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             stands_for = jnp.pad(ep["alive"], ((0, 0), (0, m * k - T))).reshape(n, m, k).sum(-1)
             r = r / jnp.maximum(mask.sum(1, keepdims=True), 1) / jnp.maximum(stands_for, 1.0)
         r = jnp.repeat(r, k, axis=1)[:, :T]
-        return r * ep["alive"], out
+        return r * ep["alive"]
+
+    def solved_rewards(ep):
+        """`gw_rewards`, and each fused term's mean <L, θ> over the episodes (name → ())."""
+        C_a, b = agent_side(cfg, env, ep, expert)
+        terms = fused_terms(C_a, b)
+        L = sum(terms.values()) if terms else None
+        out = solve(C_a, b, L)
+        values = {name: jnp.sum(L_t * out.coupling, (1, 2)).mean() for name, L_t in terms.items()}
+        return pseudo_rewards(ep, C_a, b, L, out), out, values
+
+    def gw_rewards(ep):
+        """Pseudo-rewards (n, T) and the GW solutions (`GWOutput`, leaves (n, ...)) of a batch of
+        episodes; with `time_alignment` or `start_anchor` the outputs' cost includes their terms
+        (`linear_term`).
+
+        Agent step j gets its share of -GW² divided by its mass b_j ("distortion"), times the mean
+        mass ("share": with the uniform measure exactly the paper's reward, Σ_j r_j = -GW²). Over
+        the mass, so that under the ramp late steps are not penalised more for their larger mass
+        (SAC does not observe time). A subsampled step's reward is given to each of the k steps it
+        stands for as a per-step rate ("distortion"), or split among those of them before the
+        episode's end ("share", so that the sum stays -GW² whatever T, k and the end)."""
+        return solved_rewards(ep)[:2]
 
     def transitions(ep, reward):
         """The replay rows (n·T, ...) of episodes `ep` (leaves (n, T, ...)) paid `reward` (n, T):
@@ -381,7 +407,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         key, k_roll, k_learn = jax.random.split(state.key, 3)
         warm = state.iteration < cfg.warmup_iterations
         ep = rollout(state.agent.actor, k_roll, cfg.num_envs, random=warm)
-        pseudo, out = gw_rewards(ep)
+        pseudo, out, fused = solved_rewards(ep)
         alive = ep["alive"]
         moments = merge_moments(state.reward_moments, pseudo, alive)
         if cfg.normalize == "none":
@@ -408,24 +434,22 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             "true_return": (ep["reward"] * alive).sum(1).mean(),
             "episode_length": alive.sum(1).mean(),
             "gw_marginal_error": out.marginal_error.max(),
+            **fused,
             **extra,
             **sac_metrics,
         }
-        if cfg.time_alignment > 0:
-            metrics["time_term"] = out.linear_term.mean()
         return GWILState(agent_state, buffer, key, state.iteration + 1, steps, moments), metrics
 
     def evaluate(state: GWILState, key):
         """Deterministic policy: true return (never trained on) and GW² to the expert."""
         ep = rollout(state.agent.actor, key, cfg.num_eval_envs, deterministic=True)
-        _, out = gw_rewards(ep)
+        _, out, fused = solved_rewards(ep)
         length = ep["alive"].sum(1)
         metrics = {"eval/true_return": (ep["reward"] * ep["alive"]).sum(1).mean(),
                    "eval/gw2": (out.cost - out.linear_term).mean(),
                    "eval/episode_length": length.mean(),
-                   "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean()}  # e.g. the maze's goal reached
-        if cfg.time_alignment > 0:
-            metrics["eval/time_term"] = out.linear_term.mean()
+                   "eval/terminated": (ep["done"] * ep["alive"]).sum(1).mean(),  # e.g. the maze's goal reached
+                   **{f"eval/{name}": value for name, value in fused.items()}}
         if "speed" in ep:  # signed mean horizontal velocity of an episode (m/s), averaged over episodes
             metrics["eval/speed"] = ((ep["speed"] * ep["alive"]).sum(1) / jnp.maximum(length, 1)).mean()
         return metrics

@@ -126,6 +126,9 @@ def parse(argv):
                    help="add W × a time-alignment cost to each GW problem (fused GW: matching steps at different "
                         "elapsed fractions of their trajectories costs; a time reversal pays about W/3; "
                         "default 0: off)")
+    p.add_argument("--start-anchor", type=float, metavar="W",
+                   help="add W × a start anchor to each GW problem (fused GW: matching steps at different "
+                        "distances from their own trajectory's first step costs; default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, help="independent agents trained together (vmapped; default 1)")
     p.add_argument("--seed", type=int,
@@ -203,7 +206,7 @@ def config_from(args) -> GWILConfig:
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
                         ("time_feature", "time_feature"), ("time_alignment", "time_alignment"),
-                        ("gw_coarsen", "gw_coarsen"),
+                        ("start_anchor", "start_anchor"), ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:
@@ -310,7 +313,8 @@ def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float)
 def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
-    return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/speed"))
+    return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/anchor_term",
+                           "eval/speed"))
 
 
 def seed_fields(metrics: dict, per_seed: tuple) -> dict:

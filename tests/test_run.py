@@ -482,6 +482,39 @@ def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
         run.config_from(run.parse(["--pair", "pendulum_cartpole", "--time-alignment", "nan"]))
 
 
+
+def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
+    """The demo reflected (an isometry from its own start) and reflected and reversed, which starts
+    where the demo ends: GW² is 0 for both. With the start anchor (fused GW on each step's distance
+    from its trajectory's first step) the copy still costs ~0 and the reversed one does not; the
+    rewards share out the whole objective, and the anchor's value is a metric of its own."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import make_gwil
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)
+    ep = {"obs": jnp.asarray(np.stack([reflected, reflected[::-1]])), "alive": jnp.ones((2, T)),
+          "action": jnp.zeros((2, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=2, episode_length=T,
+                     subsample=1, state_only=True, step_reward="share", replay_capacity=2 * T, start_anchor=1.0)
+    C = gw.pairwise_distances(jnp.asarray(reflected))
+    uniform = jnp.full(T, 1.0 / T)
+    L = gw.start_anchor_cost(C, C[::-1, ::-1], uniform, uniform.at[-1].set(0.0))
+    np.testing.assert_allclose(L[:, :-1], (C[:, :1] - C[-1, ::-1][None, :-1]) ** 2, rtol=1e-6)
+    assert float(jnp.abs(L[:, -1]).max()) == 0.0  # a zero-mass step costs nothing
+
+    g = make_gwil(cfg, demo)
+    reward, out = jax.jit(g.gw_rewards)(ep)
+    np.testing.assert_allclose(reward.sum(1), -out.cost, rtol=1e-4, atol=1e-7)
+    forward, backward = np.asarray(out.cost)
+    assert forward < 1e-4 and backward > 0.01, (forward, backward)
+    metrics = jax.eval_shape(g.iteration, g.init(jax.random.PRNGKey(0)))[1]
+    assert "anchor_term" in metrics and "time_term" not in metrics
+    assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "4"])).start_anchor == 4.0
+    with pytest.raises(cli.UsageError, match="start_anchor must be"):
+        run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "-1"]))
+
 def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     """The demo's path with its angular velocity replaced scores GW² > 0 on every dimension and 0 on
     the two that `expert_obs_dims` / `agent_obs_dims` keep, the pole's (cos, sin)."""
