@@ -448,6 +448,20 @@ def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zer
         run.config_from(run.parse(["--pair", "maze_reflected", "--time-feature", "-1"]))
 
 
+def reflected_and_reversed(demo_path, **fused):
+    """The demo, its obs reflected in the pole's xz and velocity (an isometry; (T, 3)), the batch of
+    that copy and the copy reversed (2 episodes of T steps), and a config comparing them step by
+    step on states with the `fused` terms' weights."""
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)
+    ep = {"obs": jnp.asarray(np.stack([reflected, reflected[::-1]])), "alive": jnp.ones((2, T)),
+          "action": jnp.zeros((2, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=2, episode_length=T,
+                     subsample=1, state_only=True, step_reward="share", replay_capacity=2 * T, **fused)
+    return demo, reflected, ep, cfg
+
+
 def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
     """The demo reflected (an isometry) and reflected and reversed: GW² is 0 for both, the second
     along the anti-diagonal plan. With the time-alignment term (fused GW) the forward copy still
@@ -455,13 +469,7 @@ def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
     from gwil_jax import gw
     from gwil_jax.gwil import agent_side, expert_side, make_gwil
 
-    demo = demos.load(demo_path)
-    T = len(demo.obs)
-    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)
-    ep = {"obs": jnp.asarray(np.stack([reflected, reflected[::-1]])), "alive": jnp.ones((2, T)),
-          "action": jnp.zeros((2, T, 1))}
-    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=2, episode_length=T,
-                     subsample=1, state_only=True, step_reward="share", replay_capacity=2 * T, time_alignment=1.0)
+    demo, reflected, ep, cfg = reflected_and_reversed(demo_path, time_alignment=1.0)
     side = expert_side(cfg, demo, envs.make("pendulum_swingup"))
     C_a, b = agent_side(cfg, envs.make("pendulum_swingup"), ep, side)
     m = b.shape[1]
@@ -491,13 +499,8 @@ def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     from gwil_jax import gw
     from gwil_jax.gwil import make_gwil
 
-    demo = demos.load(demo_path)
-    T = len(demo.obs)
-    reflected = demo.obs * np.array([1.0, -1.0, -1.0], np.float32)
-    ep = {"obs": jnp.asarray(np.stack([reflected, reflected[::-1]])), "alive": jnp.ones((2, T)),
-          "action": jnp.zeros((2, T, 1))}
-    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", num_envs=2, episode_length=T,
-                     subsample=1, state_only=True, step_reward="share", replay_capacity=2 * T, start_anchor=1.0)
+    demo, reflected, ep, cfg = reflected_and_reversed(demo_path, start_anchor=1.0)
+    T = len(reflected)
     C = gw.pairwise_distances(jnp.asarray(reflected))
     uniform = jnp.full(T, 1.0 / T)
     L = gw.start_anchor_cost(C, C[::-1, ::-1], uniform, uniform.at[-1].set(0.0))
