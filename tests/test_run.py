@@ -462,12 +462,23 @@ def reflected_and_reversed(demo_path, **fused):
     return demo, reflected, ep, cfg
 
 
+def fused_costs(cfg, demo, ep):
+    """Each episode's GWIL objective, GW² plus the config's fused terms ((n,), checked to be what its
+    pseudo-rewards share out), and the names of one iteration's metrics."""
+    from gwil_jax.gwil import make_gwil
+
+    g = make_gwil(cfg, demo)
+    reward, out = jax.jit(g.gw_rewards)(ep)
+    np.testing.assert_allclose(reward.sum(1), -out.cost, rtol=1e-4, atol=1e-7)
+    return np.asarray(out.cost), jax.eval_shape(g.iteration, g.init(jax.random.PRNGKey(0)))[1].keys()
+
+
 def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
     """The demo reflected (an isometry) and reflected and reversed: GW² is 0 for both, the second
     along the anti-diagonal plan. With the time-alignment term (fused GW) the forward copy still
     costs ~0 and the reversed one does not; the rewards share out the whole objective."""
     from gwil_jax import gw
-    from gwil_jax.gwil import agent_side, expert_side, make_gwil
+    from gwil_jax.gwil import agent_side, expert_side
 
     demo, reflected, ep, cfg = reflected_and_reversed(demo_path, time_alignment=1.0)
     side = expert_side(cfg, demo, envs.make("pendulum_swingup"))
@@ -478,12 +489,8 @@ def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
     np.testing.assert_allclose(jnp.sum(gw.time_alignment_cost(side.a, b[1]) * anti_diagonal),
                                (m + 1) / (3 * (m - 1)), rtol=1e-5)  # Σ_i (2i / (m - 1) - 1)² / m
 
-    g = make_gwil(cfg, demo)
-    reward, out = jax.jit(g.gw_rewards)(ep)
-    np.testing.assert_allclose(reward.sum(1), -out.cost, rtol=1e-4, atol=1e-7)
-    forward, backward = np.asarray(out.cost)
+    (forward, backward), metrics = fused_costs(cfg, demo, ep)
     assert forward < 1e-4 and backward > 0.02, (forward, backward)
-    metrics = jax.eval_shape(g.iteration, g.init(jax.random.PRNGKey(0)))[1]
     assert "time_term" in metrics and "gw2" in metrics
     assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--time-alignment", "0.5"])).time_alignment == 0.5
     with pytest.raises(cli.UsageError, match="time_alignment must be"):
@@ -497,7 +504,6 @@ def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     from its trajectory's first step) the copy still costs ~0 and the reversed one does not; the
     rewards share out the whole objective, and the anchor's value is a metric of its own."""
     from gwil_jax import gw
-    from gwil_jax.gwil import make_gwil
 
     demo, reflected, ep, cfg = reflected_and_reversed(demo_path, start_anchor=1.0)
     T = len(reflected)
@@ -507,12 +513,8 @@ def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     np.testing.assert_allclose(L[:, :-1], (C[:, :1] - C[-1, ::-1][None, :-1]) ** 2, rtol=1e-6)
     assert float(jnp.abs(L[:, -1]).max()) == 0.0  # a zero-mass step costs nothing
 
-    g = make_gwil(cfg, demo)
-    reward, out = jax.jit(g.gw_rewards)(ep)
-    np.testing.assert_allclose(reward.sum(1), -out.cost, rtol=1e-4, atol=1e-7)
-    forward, backward = np.asarray(out.cost)
+    (forward, backward), metrics = fused_costs(cfg, demo, ep)
     assert forward < 1e-4 and backward > 0.01, (forward, backward)
-    metrics = jax.eval_shape(g.iteration, g.init(jax.random.PRNGKey(0)))[1]
     assert "anchor_term" in metrics and "time_term" not in metrics
     assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "4"])).start_anchor == 4.0
     with pytest.raises(cli.UsageError, match="start_anchor must be"):
