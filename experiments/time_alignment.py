@@ -24,8 +24,8 @@ coupling for matching the demo's upright rest, far from its hanging start, with 
 near the agent's, and for the time-reversed swing; an isometric copy from the same start still
 pays 0, as Theorem 1 asks. Unlike the time term it leaves the pace free.
 
-A ranking only (the main job has the time term as `--time-alignment W`, W = (1 − α) / α, and no
-start anchor). Writes JSON (default experiments/results/time_alignment_<pair>.json, with
+A ranking only (the main job has the two terms as `--time-alignment W` and `--start-anchor W`,
+W = (1 − α) / α). Writes JSON (default experiments/results/time_alignment_<pair>.json, with
 `--term start` …/start_anchor_<pair>.json).
 """
 

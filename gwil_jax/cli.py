@@ -158,6 +158,13 @@ def json_fields(config) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(config), default=str))
 
 
+def run_config_json(config, args: argparse.Namespace, fields, **overrides) -> str:
+    """A run directory's config.json: the config dataclass's fields and the run's own (`fields`,
+    their values read from `args`), with `overrides` over them."""
+    record = {**dataclasses.asdict(config), **{k: getattr(args, k) for k in fields}, **overrides}
+    return json.dumps(record, sort_keys=True, default=str)
+
+
 def read_config(config_path: str) -> dict:
     """A run's config.json; `UsageError` where it is not JSON or not a JSON object."""
     try:

@@ -294,9 +294,7 @@ def config_json(cfg: GWILConfig, args) -> str:
     time budget, the schedules, the preset and the demo)."""
     # A shipped demo is recorded by its place in the repository, so that a run directory can be
     # resumed from another checkout or machine.
-    demo_name = args.demo or demos.shipped_name(cfg.expert_env)
-    record = {**dataclasses.asdict(cfg), **{k: getattr(args, k) for k in RUN_FIELDS}, "demo": demo_name}
-    return json.dumps(record, sort_keys=True, default=str)
+    return cli.run_config_json(cfg, args, RUN_FIELDS, demo=args.demo or demos.shipped_name(cfg.expert_env))
 
 
 def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float) -> dict:

@@ -121,8 +121,7 @@ def config_from(args) -> train.TrainConfig:
 def run(args) -> dict:
     cfg = config_from(args)
     run_dir = cli.run_dir_of(args.run_dir, f"expert-{cfg.env}", args.resume)
-    cfg_json = json.dumps({**dataclasses.asdict(cfg), **{k: getattr(args, k) for k in RUN_FIELDS}}, sort_keys=True,
-                          default=str)
+    cfg_json = cli.run_config_json(cfg, args, RUN_FIELDS)
     cli.check_run_dir(run_dir, cfg_json, args.stored, cli.resume_defaults(train.TrainConfig(), cfg_json, RUN_FIELDS))
     demo_out = None if args.no_demo else args.demo_out or demos.shipped(cfg.env)
     if demo_out is not None:
