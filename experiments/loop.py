@@ -1,4 +1,5 @@
-"""The training loop the maze experiments share, and their command-line split.
+"""The training loop the maze experiments share, their command-line split, and the reading of
+metrics logs that the scripts over shipped logs share.
 
 `train` runs compiled GWIL iterations of seed-stacked state (`gwil_jax.run.compiled`'s), logs
 `gwil_jax.run`'s rows (every iteration: training metrics as means over seeds; evaluations also per
@@ -22,6 +23,26 @@ from gwil_jax import cli, policy, run
 def split_argv(argv: list) -> tuple:
     """(the script's own flags, the main job's: those after `--`)."""
     return (argv[:argv.index("--")], argv[argv.index("--") + 1:]) if "--" in argv else (argv, [])
+
+
+def read_logs(parser, paths: list) -> dict:
+    """{file name: rows} of main-job metrics logs (`cli.read_log`'s rows, in iteration order); a
+    missing file, one that is not such a log, or one without rows ends in `parser.error`: one
+    line, exit 2, before anything is written."""
+    if not paths:
+        parser.error("no metrics logs given or found")
+    logs = {}
+    for path in paths:
+        if not os.path.isfile(path):
+            parser.error(f"log not found: {path}")
+        try:
+            rows, _ = cli.read_log(path)
+        except (cli.UsageError, UnicodeDecodeError) as e:
+            parser.error(f"{path} is not a gwil_jax.run metrics log: {e}")
+        if not rows:
+            parser.error(f"{path} holds no gwil_jax.run metrics rows")
+        logs[os.path.basename(path)] = rows
+    return logs
 
 
 def main_job_config(parser, argv: list, iterations: int):

@@ -29,6 +29,11 @@ import argparse
 import glob
 import json
 import os
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from experiments.loop import read_logs  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -63,20 +68,11 @@ def main(argv=None):
     p.add_argument("--out", default=os.path.join(HERE, "results", "maze_goal_discovery.json"))
     args = p.parse_args(argv)
     paths = args.logs or sorted(glob.glob(os.path.join(HERE, "logs", "gwil-maze_reflected-*.jsonl")))
-    if not paths:
-        p.error("no metrics logs given or found")
     table = {}
-    for path in paths:
-        if not os.path.isfile(path):
-            p.error(f"log not found: {path}")
-        try:
-            with open(path) as f:
-                rows = [json.loads(line) for line in f if line.strip()]
-        except ValueError as e:  # JSONDecodeError, UnicodeDecodeError
-            p.error(f"{path} is not a JSONL log: {e}")
-        if not rows or not all(isinstance(r, dict) and {"iteration", "episode_length"} <= r.keys() for r in rows):
-            p.error(f"{path} has rows without iteration and episode_length (not a gwil_jax.run metrics log)")
-        table[os.path.basename(path)] = discovery(rows)
+    for name, rows in read_logs(p, paths).items():
+        if not all("episode_length" in r for r in rows):
+            p.error(f"{name} has rows without episode_length (not a gwil_jax.run metrics log)")
+        table[name] = discovery(rows)
     fmt = "{:<58} {:>6} {:>12} {:>8} {:>11} {:>13} {:>13} {:>14}"
     print(fmt.format("log", "iters", "first train", "train n", "first eval", "evals w/ goal", "seeds at goal",
                      "seeds in train"))

@@ -104,6 +104,38 @@ def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
         assert (sum(r["seeds_at_goal"] for r in runs), sum(r["seeds"] for r in runs)) == tally, device
 
 
+def test_objective_tracking_reproduces_its_shipped_result(tmp_path):
+    out = tmp_path / "tracking.json"
+    load_script("objective_tracking").main(["--out", str(out)])
+    with open(os.path.join(ROOT, "experiments", "results", "objective_tracking_pendulum_cartpole.json")) as f:
+        assert json.loads(out.read_text()) == json.load(f)  # a pole-only log shipped since would show here
+
+
+def test_objective_tracking_adds_the_fused_terms_each_seed_was_trained_with():
+    tracking = load_script("objective_tracking").tracking
+    # Two seeds, four evaluations; the first (untrained) is left out of the correlations. The GW²
+    # alone rises with the return, the anchor's cost falls faster: the objective falls with it.
+    returns = [[90.0, 80.0], [10.0, 20.0], [50.0, 60.0], [100.0, 200.0]]
+    gw2 = [[0.5, 0.5], [0.01, 0.02], [0.03, 0.04], [0.05, 0.06]]
+    anchor = [[0.0, 0.0], [1.0, 0.9], [0.5, 0.4], [0.1, 0.0]]
+    rows = [{"iteration": 5 * i + 1, "eval/true_return_per_seed": ret, "eval/gw2_per_seed": g,
+             "eval/anchor_term": sum(a) / 2, "eval/anchor_term_per_seed": a}
+            for i, (ret, g, a) in enumerate(zip(returns, gw2, anchor))]
+    found = tracking(rows)
+    assert (found["points"], found["seeds"], found["fused_terms"]) == (6, 2, ["anchor_term"])
+    assert found["spearman_gw2"][0] == pytest.approx(1.0) and found["spearman_objective"][0] == pytest.approx(-1.0)
+    assert found["best_median_return"] == [16, 150.0] and found["last_median_return"] == [16, 150.0]
+    rows[2]["eval/true_return_per_seed"] = [500.0, 500.0]
+    assert tracking(rows)["best_median_return"] == [11, 500.0]
+    # A term logged without its per-seed values cannot be added per seed: no objective, not a wrong one.
+    assert tracking([{k: v for k, v in r.items() if k != "eval/anchor_term_per_seed"} for r in rows]
+                    )["spearman_objective"] is None
+    never = [dict(r, **{"eval/true_return_per_seed": [0.0, 0.0]}) for r in rows]  # a maze that never arrives
+    assert tracking(never)["spearman_gw2"] is None and tracking(never)["spearman_objective"] is None
+    with pytest.raises(ValueError, match="at least 3 evaluations"):
+        tracking(rows[:2])
+
+
 def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     discovery = load_script("maze_goal_discovery").discovery
     rows = [{"iteration": 1, "episode_length": 300.0, "eval/terminated": 0.0, "eval/terminated_per_seed": [0, 0, 0]},
