@@ -26,11 +26,13 @@ def split_argv(argv: list) -> tuple:
 
 
 def read_logs(parser, paths: list) -> dict:
-    """{file name: rows} of main-job metrics logs (`cli.read_log`'s rows, in iteration order); a
+    """{name: rows} of main-job metrics logs (`cli.read_log`'s rows, in iteration order), each
+    named by its file name, or by its path as given where two share one (runs/*/metrics.jsonl); a
     missing file, one that is not such a log, or one without rows ends in `parser.error`: one
     line, exit 2, before anything is written."""
     if not paths:
         parser.error("no metrics logs given or found")
+    names = [os.path.basename(path) for path in paths]
     logs = {}
     for path in paths:
         if not os.path.isfile(path):
@@ -41,7 +43,7 @@ def read_logs(parser, paths: list) -> dict:
             parser.error(f"{path} is not a gwil_jax.run metrics log: {e}")
         if not rows:
             parser.error(f"{path} holds no gwil_jax.run metrics rows")
-        logs[os.path.basename(path)] = rows
+        logs[os.path.basename(path) if names.count(os.path.basename(path)) == 1 else path] = rows
     return logs
 
 

@@ -1,6 +1,7 @@
 """The experiment scripts behind experiments/README.md reproduce their shipped results, and the
 physics their conclusions rest on holds."""
 
+import argparse
 import importlib.util
 import json
 import os
@@ -134,6 +135,19 @@ def test_objective_tracking_adds_the_fused_terms_each_seed_was_trained_with():
     assert tracking(never)["spearman_gw2"] is None and tracking(never)["spearman_objective"] is None
     with pytest.raises(ValueError, match="at least 3 evaluations"):
         tracking(rows[:2])
+
+
+def test_read_logs_keeps_two_runs_of_the_same_file_name_and_refuses_a_file_that_is_no_log(tmp_path):
+    read_logs = load_script("loop").read_logs
+    for run, iterations in (("a", 2), ("b", 3)):
+        (tmp_path / run).mkdir()
+        (tmp_path / run / "metrics.jsonl").write_text("".join(f'{{"iteration": {i}}}\n' for i in range(iterations)))
+    paths = [str(tmp_path / run / "metrics.jsonl") for run in "ab"]
+    assert {name: len(rows) for name, rows in read_logs(argparse.ArgumentParser(), paths).items()} == dict(
+        zip(paths, (2, 3)))
+    (tmp_path / "notes.jsonl").write_text("not json\n{}\n")
+    with pytest.raises(SystemExit):
+        read_logs(argparse.ArgumentParser(), [str(tmp_path / "notes.jsonl")])
 
 
 def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
