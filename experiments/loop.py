@@ -47,6 +47,14 @@ def read_logs(parser, paths: list) -> dict:
     return logs
 
 
+def write_result(path: str, table: dict) -> None:
+    """Write a script's JSON result `table` to `path` (its folder made if missing) and say so."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(table, f, indent=1)
+    print(f"wrote {path}")
+
+
 def main_job_config(parser, argv: list, iterations: int):
     """(args, config, demo path) of the main job's flags `argv`, the config recording `iterations`
     as its num_iterations (the compiled step does not depend on them); bad flags end in

@@ -27,13 +27,12 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import sys
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from experiments.loop import read_logs  # noqa: E402
+from experiments.loop import read_logs, write_result  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 
@@ -90,10 +89,7 @@ def main(argv=None):
         print(f"seeds at the goal in a training episode: {sum(d['seeds_at_training_goal'] for d in trained)} of "
               f"{sum(d['seeds'] for d in trained)}, over {len(trained)} of {len(table)} logs "
               "(those with per-seed training rows)")
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(table, f, indent=1)
-    print(f"wrote {args.out}")
+    write_result(args.out, table)
 
 
 if __name__ == "__main__":

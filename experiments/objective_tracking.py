@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import statistics
 import sys
@@ -29,7 +28,7 @@ from scipy import stats
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from experiments.loop import read_logs  # noqa: E402
+from experiments.loop import read_logs, write_result  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FUSED_TERMS = ("eval/time_term", "eval/anchor_term")
@@ -92,10 +91,7 @@ def main(argv=None):
         print(fmt.format(name[:84], d["iterations"], "{1:.0f} (it {0})".format(*d["best_median_return"]),
                          "{1:.0f} (it {0})".format(*d["last_median_return"]), rho(d["spearman_objective"]),
                          rho(d["spearman_gw2"])))
-    os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(table, f, indent=1)
-    print(f"wrote {args.out}")
+    write_result(args.out, table)
 
 
 if __name__ == "__main__":
