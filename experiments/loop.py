@@ -34,7 +34,7 @@ def read_logs(parser, paths: list) -> dict:
         parser.error("no metrics logs given or found")
     names = [os.path.basename(path) for path in paths]
     logs = {}
-    for path in paths:
+    for path, name in zip(paths, names):
         if not os.path.isfile(path):
             parser.error(f"log not found: {path}")
         try:
@@ -43,7 +43,7 @@ def read_logs(parser, paths: list) -> dict:
             parser.error(f"{path} is not a gwil_jax.run metrics log: {e}")
         if not rows:
             parser.error(f"{path} holds no gwil_jax.run metrics rows")
-        logs[os.path.basename(path) if names.count(os.path.basename(path)) == 1 else path] = rows
+        logs[name if names.count(name) == 1 else path] = rows
     return logs
 
 

@@ -497,7 +497,6 @@ def test_time_alignment_prices_the_reversal_that_gw_cannot_see(demo_path):
         run.config_from(run.parse(["--pair", "pendulum_cartpole", "--time-alignment", "nan"]))
 
 
-
 def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     """The demo reflected (an isometry from its own start) and reflected and reversed, which starts
     where the demo ends: GW² is 0 for both. With the start anchor (fused GW on each step's distance
