@@ -24,6 +24,10 @@ coupling for matching the demo's upright rest, far from its hanging start, with 
 near the agent's, and for the time-reversed swing; an isometric copy from the same start still
 pays 0, as Theorem 1 asks. Unlike the time term it leaves the pace free.
 
+`--feature-scale demo_std` first divides each feature dimension of both sides by the demo's std
+along it (the main job's `--feature-scale`): the pendulum's angular velocity then no longer drowns
+out its pose.
+
 A ranking only (the main job has the two terms as `--time-alignment W` and `--start-anchor W`,
 W = (1 − α) / α). Writes JSON (default experiments/results/time_alignment_<pair>.json, with
 `--term start` …/start_anchor_<pair>.json).
@@ -46,7 +50,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import envs  # noqa: E402
 from gw_alignment import AGENT_EXPERT, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos, gw, run  # noqa: E402
-from gwil_jax.gwil import check_obs_dims, compared_obs, feature_spread  # noqa: E402
+from gwil_jax.gwil import (FEATURE_SCALES, check_obs_dims, compared_obs, demo_dimension_scale,  # noqa: E402
+                           feature_spread)
 
 
 def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str) -> np.ndarray:
@@ -88,6 +93,9 @@ def main(argv=None):
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare")
     p.add_argument("--distance-scale", choices=["own", "expert"], default="own",
                    help="divide each trajectory's distances by its own max (the paper) or by the demo's")
+    p.add_argument("--feature-scale", choices=list(FEATURE_SCALES), default="none",
+                   help="divide each feature dimension of both sides by the demo's std along it (demo_std), "
+                        "as the main job's --feature-scale does")
     p.add_argument("--term", choices=["time", "start"], default="time",
                    help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
@@ -113,13 +121,19 @@ def main(argv=None):
         x_e = features(expert, demo.obs, demo.action, args.expert_obs_dims, "--expert-obs-dims")
     except ValueError as e:  # an obs dimension the task lacks
         p.error(str(e))
+    dim_scale = demo_dimension_scale(x_e) if args.feature_scale == "demo_std" else np.ones(x_e.shape[1], np.float32)
+    x_e = x_e / dim_scale
+    d_a = len(args.agent_obs_dims or range(agent.observation_size)) + (agent.action_size if args.state_action else 0)
+    if args.feature_scale == "demo_std" and d_a != x_e.shape[1]:
+        p.error(f"--feature-scale demo_std pairs the agent's {d_a} feature dimensions with the demo's "
+                f"{x_e.shape[1]} one by one: choose matching --agent-obs-dims/--expert-obs-dims")
     demo_max = feature_spread(x_e)
     C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
     scale = demo_max if args.distance_scale == "expert" else None
     table = {}
     for name, (obs, action, ret) in trajs.items():
-        x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims")
+        x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret)}
         for a in alphas:  # GW² of the plan, and the fused objective it minimises
@@ -148,7 +162,8 @@ def main(argv=None):
     with open(out, "w") as f:
         json.dump({"pair": args.pair, "subsample": args.subsample, "state_action": args.state_action,
                    "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
-                   "distance_scale": args.distance_scale, "term": args.term, "alphas": alphas, "table": table,
+                   "distance_scale": args.distance_scale, "feature_scale": args.feature_scale, "term": args.term,
+                   "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 
 

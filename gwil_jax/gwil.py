@@ -33,7 +33,8 @@ from gwil_jax.train import require_positive, sac_updates
 
 
 MEASURES = ("uniform", "ramp", "mixed")
-STEP_REWARDS = ("distortion", "share")
+STEP_REWARDS = ("distortion", "share", "episode")
+FEATURE_SCALES = ("none", "demo_std")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
@@ -79,6 +80,12 @@ class GWILConfig:
     # trajectory from a shrunk copy of it, e.g. a maze path that stops short), or by the "expert"
     # demo's max for both (the agent's scale counts; for domains whose features share units).
     distance_scale: str = "own"
+    # "demo_std": every feature dimension of both sides divided by the demo's std along it, before
+    # distances, where the two sides' features correspond one to one (the pendulum's pole and the
+    # cartpole's, `agent_obs_dims` 1,2,4). Raw, the pendulum demo's angular velocity (±8 rad/s)
+    # spans 8× its cos/sin, so GW sees mostly the speed profile: a pole resting hanging is 0.12 of
+    # the demo's largest distance from one resting upright. "none": raw features (the paper's).
+    feature_scale: str = "none"
     solver_iters: int = 40
     sinkhorn_iters: int = 50
     # `gw.solve`'s coarsen (solve on every k-th compared step, then refine and polish) and its
@@ -97,6 +104,9 @@ class GWILConfig:
     # reward, Σ_j r_j = -GW²), about GW² / T_A per step: at equal GW², a 1000-step episode that
     # never arrives pays 4× less per step than one that arrives in 250, and under discounting
     # can cost less in all. Episodes of one fixed length train alike under both (up to scale).
+    # "episode": every step is paid its episode's whole objective (-GW² plus the fused terms, the
+    # mass-weighted mean of its "distortion" rewards), so no step is charged for leaving where the
+    # rest of its episode is (a pole raised alone while the others hang).
     step_reward: str = "distortion"
     # How pseudo-rewards are scaled when inserted: divided by the std of every pseudo-reward
     # inserted so far ("buffer": the scale settles, so old and new transitions agree), or of the
@@ -152,6 +162,8 @@ class GWILConfig:
             raise ValueError(f"measure must be one of {MEASURES}, not {self.measure!r}")
         if self.step_reward not in STEP_REWARDS:
             raise ValueError(f"step_reward must be one of {STEP_REWARDS}, not {self.step_reward!r}")
+        if self.feature_scale not in FEATURE_SCALES:
+            raise ValueError(f"feature_scale must be one of {FEATURE_SCALES}, not {self.feature_scale!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         if self.center_rewards and self.normalize == "none":
@@ -263,15 +275,38 @@ class ExpertSide(NamedTuple):
     a: jax.Array  # (T_E / subsample,) the demo's trajectory measure, sums to 1
     agent_scale: Optional[jax.Array]  # () what agent distances are divided by; None: their own max
     spread: jax.Array  # () the demo's largest feature distance (before any time feature)
+    dim_scale: Optional[jax.Array]  # (d_E,) what each feature dimension is divided by; None: raw
+
+
+def demo_dimension_scale(x_e: np.ndarray) -> np.ndarray:
+    """(d,) the demo's std along each feature dimension of x_e (m, d), a dimension that hardly moves
+    floored at 1e-3 of the largest std, so that it is not blown up into noise."""
+    std = np.std(np.asarray(x_e, np.float64), axis=0)
+    return np.maximum(std, 1e-3 * std.max()).astype(np.float32)
+
+
+def check_feature_scale(cfg: GWILConfig, env: envs.Task, expert: ExpertSide) -> None:
+    """ValueError, before anything is traced, where `feature_scale` pairs the agent's feature
+    dimensions with the demo's one by one and their numbers differ."""
+    if expert.dim_scale is None:
+        return
+    d_obs = len(cfg.agent_obs_dims) if cfg.agent_obs_dims is not None else env.observation_size
+    d_a = d_obs + (0 if cfg.state_only else env.action_size)
+    if d_a != expert.dim_scale.shape[0]:
+        raise ValueError(f"feature_scale {cfg.feature_scale!r} divides each agent feature dimension by the demo's "
+                         f"std along the same one, but {cfg.agent_env} compares {d_a} and the demo "
+                         f"{expert.dim_scale.shape[0]}: choose matching agent_obs_dims/expert_obs_dims")
 
 
 def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
-    x_e = jnp.asarray(expert_features(demo, expert, cfg))
+    x_e = expert_features(demo, expert, cfg)
+    dim_scale = jnp.asarray(demo_dimension_scale(x_e)) if cfg.feature_scale == "demo_std" else None
+    x_e = jnp.asarray(x_e) if dim_scale is None else jnp.asarray(x_e) / dim_scale
     spread = feature_spread(x_e)
     x_e = with_time(x_e, cfg, spread)
     agent_scale = feature_spread(x_e) if cfg.distance_scale == "expert" else None
     return ExpertSide(gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure),
-                      agent_scale, spread)
+                      agent_scale, spread, dim_scale)
 
 
 def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
@@ -282,6 +317,9 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     (zero after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
     obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
     feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
+    if expert.dim_scale is not None:
+        check_feature_scale(cfg, env, expert)
+        feats = feats / expert.dim_scale
     mask = ep["alive"][:, :: cfg.subsample] > 0
 
     def distances(x, m):
@@ -305,6 +343,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     env = envs.make(cfg.agent_env)
     check_obs_dims(cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")  # now, not when traced
     expert = expert_side(cfg, demo, envs.make(cfg.expert_env))
+    check_feature_scale(cfg, env, expert)
     C_e, a = expert.C_e, expert.a
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
@@ -360,7 +399,9 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         mask = b > 0  # the steps before each episode's end
         r = rewards_of(C_a, out.coupling, b, L)  # (n, T/k), sums to -out.cost
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
-        if cfg.step_reward == "share":
+        if cfg.step_reward == "episode":
+            r = jnp.where(mask, -out.cost[:, None], 0.0)
+        elif cfg.step_reward == "share":
             # Spread over the steps each compared step stands for before the episode's end: fewer
             # than k in the block the end (or the horizon, T not a multiple of k) cuts short.
             n, m = r.shape

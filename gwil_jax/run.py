@@ -101,15 +101,19 @@ def parse(argv):
                                                          "(∝ step index: later steps weigh more) or mixed (their mean)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
+    p.add_argument("--feature-scale", choices=["none", "demo_std"],
+                   help="divide each feature dimension of both sides by the demo's std along it (demo_std; the "
+                        "two sides' features must correspond one to one, e.g. the pole's) or not (none, default)")
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, metavar="I,J,…",
                    help="the expert observation dimensions GW compares (default: all)")
     p.add_argument("--agent-obs-dims", type=cli.index_tuple, metavar="I,J,…",
                    help="the agent observation dimensions GW compares (default: all); the maze's positions: 2,3")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
-    p.add_argument("--step-reward", choices=["distortion", "share"],
+    p.add_argument("--step-reward", choices=["distortion", "share", "episode"],
                    help="a step's pseudo-reward: its mean squared distortion (default; every step costs alike "
-                        "whatever the episode's length) or its share of -GW² (the paper's: Σ_j r_j = -GW²)")
+                        "whatever the episode's length), its share of -GW² (the paper's: Σ_j r_j = -GW²), or "
+                        "the episode's whole objective, -GW² (plus any fused term), paid alike to each of its steps")
     p.add_argument("--normalize", choices=["buffer", "batch", "none"],
                    help="divide pseudo-rewards by the std of all inserted so far (default) or of the batch, "
                         "or not at all; never centred unless --center-rewards")
@@ -204,6 +208,7 @@ def config_from(args) -> GWILConfig:
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("center_rewards", "center_rewards"),
                         ("measure", "measure"), ("distance_scale", "distance_scale"),
+                        ("feature_scale", "feature_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
                         ("time_feature", "time_feature"), ("time_alignment", "time_alignment"),
                         ("start_anchor", "start_anchor"), ("gw_coarsen", "gw_coarsen"),

@@ -199,6 +199,7 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
         (["--external-reward-weight", "nan"], "external_reward_weight must be finite"),
         (["--run-dir", str(tmp_path / "a_file" / "run")], "a_file is not a writable directory"),
         (["--demo", str(tmp_path / "still.npz")], "single point in its features: GW has no distances to match"),
+        (["--feature-scale", "demo_std"], "but cartpole_swingup compares 6 and the demo 4"),
     ]
     demos.save(str(tmp_path / "still.npz"), demos.Demo(np.ones((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     (tmp_path / "a_file").write_text("")
@@ -312,7 +313,8 @@ def test_expert_distance_scale_sees_a_shrunk_copy():
 
 def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_alike(demo_path):
     """'share' is the paper's reward (Σ_j r_j = -GW²); 'distortion' is it over the step's mass, so an
-    episode that ends early is not paid more per step for being short. Both ≤ 0, zero after the end."""
+    episode that ends early is not paid more per step for being short; 'episode' pays each step the
+    episode's -GW², the mean of its distortion rewards. All ≤ 0, zero after the end."""
     from gwil_jax.gwil import make_gwil
 
     cfg = GWILConfig(num_envs=2, episode_length=12, subsample=2, replay_capacity=100, step_reward="share")
@@ -329,6 +331,11 @@ def test_step_rewards_share_sums_to_minus_gw_and_distortion_prices_every_step_al
     np.testing.assert_allclose(out_d.cost, out.cost)
     np.testing.assert_allclose(distortion, share * alive.sum(1, keepdims=True), rtol=1e-5, atol=1e-8)
     assert np.all(np.asarray(distortion) <= 0) and np.all(np.asarray(distortion)[1, 8:] == 0)
+    episode, out_e = jax.jit(make_gwil(dataclasses.replace(cfg, step_reward="episode"), demo).gw_rewards)(ep)
+    np.testing.assert_allclose(out_e.cost, out.cost)
+    np.testing.assert_allclose(episode, -np.asarray(out.cost)[:, None] * alive, rtol=1e-6)
+    np.testing.assert_allclose(episode.sum(1), distortion.sum(1), rtol=1e-4)  # the same total, spread evenly
+    assert np.ptp(np.asarray(distortion)[0]) > 1e-4  # so the even spread above is not a coincidence
     # Every 5th step: the blocks of steps 5-9 (cut by the end at 8) and 10-11 (by the horizon) are short.
     share5, out5 = jax.jit(make_gwil(dataclasses.replace(cfg, subsample=5), demo).gw_rewards)(ep)
     np.testing.assert_allclose(share5.sum(1), -out5.cost, rtol=1e-4)
@@ -543,6 +550,38 @@ def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--expert-obs-dims", "2,3",
                                      "--agent-obs-dims", "2,3"]))
     assert (cfg.expert_obs_dims, cfg.agent_obs_dims) == ((2, 3), (2, 3))
+
+
+def test_demo_std_feature_scale_weighs_every_dimension_by_the_demos_spread(demo_path):
+    """Under feature_scale 'demo_std' a dimension stretched 10× on both sides (the demo's angular
+    velocity and the agent's) leaves both distance matrices as they were; raw, it does not."""
+    from gwil_jax.gwil import agent_side, expert_side
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    stretch = np.array([1.0, 1.0, 10.0], np.float32)
+    demo10 = demos.Demo(demo.obs * stretch, demo.action, demo.reward, demo.meta)
+    obs = np.roll(demo.obs, 7, axis=0)  # another path in the same space
+    ep, ep10 = ({"obs": jnp.asarray(o[None]), "alive": jnp.ones((1, T)), "action": jnp.zeros((1, T, 1))}
+                for o in (obs, obs * stretch))
+    task = envs.make("pendulum_swingup")
+    matrices = {}
+    for scale in ("demo_std", "none"):
+        cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="pendulum_swingup", episode_length=T,
+                         subsample=4, state_only=True, distance_scale="expert", feature_scale=scale)
+        for name, d, e in (("raw", demo, ep), ("stretched", demo10, ep10)):
+            side = expert_side(cfg, d, task)
+            matrices[scale, name] = (np.asarray(side.C_e), np.asarray(agent_side(cfg, task, e, side)[0][0]))
+    for i in range(2):  # the demo's, then the agent's
+        np.testing.assert_allclose(matrices["demo_std", "raw"][i], matrices["demo_std", "stretched"][i], atol=1e-5)
+        assert np.abs(matrices["none", "raw"][i] - matrices["none", "stretched"][i]).max() > 0.1
+    x = demo.obs[::4] / demo.obs[::4].std(0)
+    C = np.linalg.norm(x[:, None] - x[None], axis=-1)
+    np.testing.assert_allclose(matrices["demo_std", "raw"][0], C / C.max(), atol=1e-5)
+    assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--agent-obs-dims", "1,2,4",
+                                      "--feature-scale", "demo_std"])).feature_scale == "demo_std"
+    with pytest.raises(ValueError, match="feature_scale must be one of"):
+        GWILConfig(feature_scale="std")
 
 
 def test_agent_i_of_a_seed_has_one_key_whatever_the_number_of_seeds():
