@@ -51,7 +51,7 @@ import envs  # noqa: E402
 from gw_alignment import AGENT_EXPERT, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos, gw, run  # noqa: E402
 from gwil_jax.gwil import (FEATURE_SCALES, check_obs_dims, compared_obs, demo_dimension_scale,  # noqa: E402
-                           feature_spread)
+                           feature_spread, feature_width)
 
 
 def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str) -> np.ndarray:
@@ -123,7 +123,7 @@ def main(argv=None):
         p.error(str(e))
     dim_scale = demo_dimension_scale(x_e) if args.feature_scale == "demo_std" else np.ones(x_e.shape[1], np.float32)
     x_e = x_e / dim_scale
-    d_a = len(args.agent_obs_dims or range(agent.observation_size)) + (agent.action_size if args.state_action else 0)
+    d_a = feature_width(agent, args.agent_obs_dims, not args.state_action)
     if args.feature_scale == "demo_std" and d_a != x_e.shape[1]:
         p.error(f"--feature-scale demo_std pairs the agent's {d_a} feature dimensions with the demo's "
                 f"{x_e.shape[1]} one by one: choose matching --agent-obs-dims/--expert-obs-dims")

@@ -285,13 +285,19 @@ def demo_dimension_scale(x_e: np.ndarray) -> np.ndarray:
     return np.maximum(std, 1e-3 * std.max()).astype(np.float32)
 
 
+def feature_width(task: envs.Task, obs_dims: Optional[Tuple[int, ...]], state_only: bool) -> int:
+    """The number of feature dimensions GW compares for `task`: its observation dimensions `obs_dims`
+    (all if None), and its action's unless `state_only`."""
+    d_obs = len(obs_dims) if obs_dims is not None else task.observation_size
+    return d_obs + (0 if state_only else task.action_size)
+
+
 def check_feature_scale(cfg: GWILConfig, env: envs.Task, expert: ExpertSide) -> None:
     """ValueError, before anything is traced, where `feature_scale` pairs the agent's feature
     dimensions with the demo's one by one and their numbers differ."""
     if expert.dim_scale is None:
         return
-    d_obs = len(cfg.agent_obs_dims) if cfg.agent_obs_dims is not None else env.observation_size
-    d_a = d_obs + (0 if cfg.state_only else env.action_size)
+    d_a = feature_width(env, cfg.agent_obs_dims, cfg.state_only)
     if d_a != expert.dim_scale.shape[0]:
         raise ValueError(f"feature_scale {cfg.feature_scale!r} divides each agent feature dimension by the demo's "
                          f"std along the same one, but {cfg.agent_env} compares {d_a} and the demo "
@@ -301,7 +307,9 @@ def check_feature_scale(cfg: GWILConfig, env: envs.Task, expert: ExpertSide) -> 
 def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
     x_e = expert_features(demo, expert, cfg)
     dim_scale = jnp.asarray(demo_dimension_scale(x_e)) if cfg.feature_scale == "demo_std" else None
-    x_e = jnp.asarray(x_e) if dim_scale is None else jnp.asarray(x_e) / dim_scale
+    x_e = jnp.asarray(x_e)
+    if dim_scale is not None:
+        x_e = x_e / dim_scale
     spread = feature_spread(x_e)
     x_e = with_time(x_e, cfg, spread)
     agent_scale = feature_spread(x_e) if cfg.distance_scale == "expert" else None

@@ -32,7 +32,7 @@ import numpy as np
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.evaluate import jitted_task, mjx_episode
-from gwil_jax.gwil import MEASURES, GWILConfig, make_gwil
+from gwil_jax.gwil import FEATURE_SCALES, MEASURES, STEP_REWARDS, GWILConfig, make_gwil
 
 PAIRS = {
     "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
@@ -101,7 +101,7 @@ def parse(argv):
                                                          "(∝ step index: later steps weigh more) or mixed (their mean)")
     p.add_argument("--distance-scale", choices=["own", "expert"],
                    help="divide each trajectory's distances by its own max (the paper) or by the expert demo's")
-    p.add_argument("--feature-scale", choices=["none", "demo_std"],
+    p.add_argument("--feature-scale", choices=FEATURE_SCALES,
                    help="divide each feature dimension of both sides by the demo's std along it (demo_std; the "
                         "two sides' features must correspond one to one, e.g. the pole's) or not (none, default)")
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, metavar="I,J,…",
@@ -110,7 +110,7 @@ def parse(argv):
                    help="the agent observation dimensions GW compares (default: all); the maze's positions: 2,3")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
-    p.add_argument("--step-reward", choices=["distortion", "share", "episode"],
+    p.add_argument("--step-reward", choices=STEP_REWARDS,
                    help="a step's pseudo-reward: its mean squared distortion (default; every step costs alike "
                         "whatever the episode's length), its share of -GW² (the paper's: Σ_j r_j = -GW²), or "
                         "the episode's whole objective, -GW² (plus any fused term), paid alike to each of its steps")
