@@ -16,7 +16,7 @@ import argparse
 import functools
 import json
 import sys
-from typing import NamedTuple, Optional
+from typing import Dict, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +33,9 @@ class Episode(NamedTuple):
     obs: np.ndarray  # (T, d_obs)
     action: np.ndarray  # (T, d_act)
     reward: np.ndarray  # (T,) reward of each step's transition
+    # (T,) each of the task's reward terms at each step (`Task.reward_terms`, e.g. the cartpole's
+    # "upright" and "centered"), keyed by name.
+    terms: Dict[str, np.ndarray]
 
     @property
     def total(self) -> float:
@@ -64,11 +67,13 @@ def mjx_episode(act, env_name: str, key, max_steps: Optional[int] = None, action
         if t % action_repeat == 0:
             action = np.asarray(action_at(act, obs, t))
         state = step(state, jnp.asarray(action))
-        rows.append((qpos, obs, action, float(state.reward)))
+        terms = jax.device_get({k[len("reward/"):]: v for k, v in state.metrics.items() if k.startswith("reward/")})
+        rows.append((qpos, obs, action, float(state.reward), terms))
         if float(state.done):
             break
-    qpos, obs, action, reward = (np.stack(x) for x in zip(*rows))
-    return Episode(qpos, obs, action, reward.astype(np.float32))
+    qpos, obs, action, reward, terms = zip(*rows)
+    terms = {k: np.array([t[k] for t in terms], np.float32) for k in terms[0]}
+    return Episode(np.stack(qpos), np.stack(obs), np.stack(action), np.array(reward, np.float32), terms)
 
 
 def mjx_returns(act, name, episodes, seed):

@@ -265,3 +265,26 @@ def test_experiment_loop_evaluates_on_schedule_and_lets_a_hook_change_the_state(
     assert [r.get("halved") for r in rows] == [1, None, 3, None, None, 6, 7]
     assert list(rows[0])[0] == "phase" and rows[3]["gw2"] == 0.75  # half the mean of [1, 2], halved twice
     np.testing.assert_allclose(state.value, [0.25, 0.5])
+
+
+def test_reward_terms_prices_each_factor_of_the_cartpole_reward():
+    from gwil_jax.evaluate import Episode
+
+    breakdown = load_script("reward_terms").breakdown
+    # Three steps acted in states whose pole hangs, is horizontal, then up (cos -1, 0, 1), the cart
+    # at 0.5 m and a force of 0.4 in the last; each step's reward is the product of its factors.
+    terms = {"upright": np.array([0.5, 1.0, 1.0]), "centered": np.array([1.0, 0.8, 0.8]),
+             "small_control": np.array([1.0, 1.0, 0.9]), "small_velocity": np.array([1.0, 1.0, 0.5])}
+    reward = terms["upright"] * terms["centered"] * terms["small_control"] * terms["small_velocity"]
+    obs = np.array([[0.0, -1.0, 0, 0, 0], [0.0, 0.0, 1, 0, 0], [0.5, 1.0, 0, 0, 0]])
+    ep = Episode(np.zeros((3, 2)), obs, np.array([[0.0], [0.0], [0.4]]), reward, terms)
+    row = breakdown(ep)
+    assert row["return"] == pytest.approx(0.5 + 0.8 + 0.36)
+    # Each factor set to 1 alone: upright at step 0 adds 0.5; centered at steps 1 and 2, 0.2 + 0.09.
+    assert row["lost_to"] == pytest.approx({"upright": 0.5, "centered": 0.29, "small_control": 0.04,
+                                            "small_velocity": 0.36})
+    assert (row["first_upright_step"], row["upright_fraction"]) == (2, pytest.approx(1 / 3))
+    assert row["mean_abs_cart_x_upright_m"] == pytest.approx(0.5)
+    assert row["mean_abs_force_upright"] == pytest.approx(0.4)
+    with pytest.raises(AssertionError):  # factors that are not the reward
+        breakdown(ep._replace(reward=reward + 0.1))

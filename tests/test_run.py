@@ -418,7 +418,12 @@ def test_observe_time_shows_sac_the_step_and_ends_returns_at_the_horizon(demo_pa
         act(np.zeros(5))
     expected = g.agent.act(actor, jnp.append(jnp.zeros(5), (T - 1) / T), deterministic=True)
     np.testing.assert_allclose(act(np.zeros(5), step=T - 1), np.asarray(expected), rtol=1e-5, atol=1e-6)
-    assert evaluate.mjx_episode(act, cfg.agent_env, jax.random.PRNGKey(0), 3).obs.shape == (3, 5)
+    ep = evaluate.mjx_episode(act, cfg.agent_env, jax.random.PRNGKey(0), 3)
+    assert ep.obs.shape == (3, 5)
+    # The task's reward terms step by step; the cartpole's reward is the product of its four factors.
+    assert set(ep.terms) == {"upright", "centered", "small_control", "small_velocity", "smooth"}
+    factors = ep.terms["upright"] * ep.terms["centered"] * ep.terms["small_control"] * ep.terms["small_velocity"]
+    np.testing.assert_allclose(factors, ep.reward, rtol=1e-5)
 
 
 def test_time_feature_sees_the_order_of_steps_and_keeps_an_isometric_copy_at_zero(demo_path):
