@@ -1,14 +1,14 @@
 """Where does a cartpole policy lose its true return?
 
 cartpole_swingup pays each step upright × centered × small_control × small_velocity
-(`envs/cartpole.py`, dm_control's reward), each factor in [0, 1] or [0.5, 1]: the pole's height,
-the cart's distance from the rail's centre, the force, and the pole's angular velocity. GW on the
-pole's dimensions (`--agent-obs-dims 1,2,4`) sees the first and the last but not the cart's
-position, so a policy can imitate the pole and still lose return to a cart that drifts or a force
-that works hard. For every seed of each run directory this plays one deterministic MJX episode
-and reports its return, and what it would earn were each factor 1 in turn (the others as they
-were): the return each factor costs. Beside them: the first step within 18° of upright, the
-fraction of steps there, and the mean |cart position| (m) and |force| (of 1) over those steps.
+(`envs/cartpole.py`, dm_control's reward): the pole's height (in [0, 1]), the cart's distance
+from the rail's centre ([0.5, 1]), the force ([0.8, 1]) and the pole's angular velocity ([0.5,
+1]). GW on the pole's dimensions (`--agent-obs-dims 1,2,4`) sees the pole and, on state-action
+pairs, the force, but not the cart's position, so a policy can imitate the pole and still lose
+return to a cart that drifts. For every seed of each run directory this plays one deterministic
+MJX episode and reports its return, and what it would earn were each factor 1 in turn (the others
+as they were): the return each factor costs. Beside them: the first step within 18° of upright,
+the fraction of steps there, and the mean |cart position| (m) and |action| (in [−1, 1]) in them.
 
     python experiments/reward_terms.py --policy experiments/policies/pendulum_cartpole-cpu-pole-demo-std
 
@@ -66,15 +66,14 @@ def main(argv=None):
     rows = {}
     for run_dir in args.policy:
         try:
-            act = policy.load(run_dir, 0)
+            acts = [policy.load(run_dir, 0)]
         except (OSError, ValueError) as e:
             p.error(str(e))
-        if (act.observation_size, act.action_size) != (5, 1):  # a cartpole, of any of its tasks
-            p.error(f"{run_dir} acts in {act.env_name}, whose spaces are not {TASK}'s")
+        if (acts[0].observation_size, acts[0].action_size) != (5, 1):  # a cartpole, of any of its tasks
+            p.error(f"{run_dir} acts in {acts[0].env_name}, whose spaces are not {TASK}'s")
         with open(os.path.join(run_dir, "config.json")) as f:
-            seeds = json.load(f).get("seeds", 1)
-        for s in range(seeds):
-            act = policy.load(run_dir, s)
+            acts += [policy.load(run_dir, s) for s in range(1, json.load(f).get("seeds", 1))]
+        for s, act in enumerate(acts):
             ep = mjx_episode(act, TASK, jax.random.PRNGKey(args.seed), action_repeat=act.action_repeat)
             rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = breakdown(ep)
     print(f"{'policy':52s} {'return':>7s} " + " ".join(f"{'-' + f:>15s}" for f in FACTORS)

@@ -24,6 +24,10 @@ coupling for matching the demo's upright rest, far from its hanging start, with 
 near the agent's, and for the time-reversed swing; an isometric copy from the same start still
 pays 0, as Theorem 1 asks. Unlike the time term it leaves the pace free.
 
+`--agent-only-dims 0` appends the cartpole's cart x (× `--agent-only-weight`) to the agent's
+features, with no counterpart in the demo, as the main job's flags do: a cart held still adds
+nothing to the agent's distances, one that drifts distorts them.
+
 `--feature-scale demo_std` first divides each feature dimension of both sides by the demo's std
 along it (the main job's `--feature-scale`): the pendulum's angular velocity then no longer drowns
 out its pose.
@@ -96,6 +100,10 @@ def main(argv=None):
     p.add_argument("--feature-scale", choices=list(FEATURE_SCALES), default="none",
                    help="divide each feature dimension of both sides by the demo's std along it (demo_std), "
                         "as the main job's --feature-scale does")
+    p.add_argument("--agent-only-dims", type=cli.index_tuple, default=(),
+                   help="agent observation dimensions appended to its features with no demo counterpart, as the "
+                        "main job's --agent-only-dims (the cartpole's cart x: 0)")
+    p.add_argument("--agent-only-weight", type=float, default=1.0, help="what --agent-only-dims are multiplied by")
     p.add_argument("--term", choices=["time", "start"], default="time",
                    help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
@@ -118,6 +126,7 @@ def main(argv=None):
 
     try:
         check_obs_dims(args.agent_obs_dims, agent, "--agent-obs-dims")  # before the rollouts
+        check_obs_dims(args.agent_only_dims or None, agent, "--agent-only-dims")
         x_e = features(expert, demo.obs, demo.action, args.expert_obs_dims, "--expert-obs-dims")
     except ValueError as e:  # an obs dimension the task lacks
         p.error(str(e))
@@ -134,6 +143,9 @@ def main(argv=None):
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
+        if args.agent_only_dims:
+            only = np.asarray(obs)[:: args.subsample][:, list(args.agent_only_dims)]
+            x_a = np.concatenate([x_a, args.agent_only_weight * only], 1)
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret)}
         for a in alphas:  # GW² of the plan, and the fused objective it minimises
@@ -163,6 +175,7 @@ def main(argv=None):
         json.dump({"pair": args.pair, "subsample": args.subsample, "state_action": args.state_action,
                    "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
                    "distance_scale": args.distance_scale, "feature_scale": args.feature_scale, "term": args.term,
+                   "agent_only_dims": list(args.agent_only_dims), "agent_only_weight": args.agent_only_weight,
                    "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 

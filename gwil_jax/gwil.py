@@ -69,6 +69,14 @@ class GWILConfig:
     # speeds closer than paths that reach the goal (experiments/README.md, the maze).
     expert_obs_dims: Optional[Tuple[int, ...]] = None
     agent_obs_dims: Optional[Tuple[int, ...]] = None
+    # Agent observation dimensions appended to its GW features after any feature scale, in their
+    # own units × agent_only_weight, with no counterpart in the demo: a coordinate held still adds
+    # nothing to the agent's distances and one that moves distorts them, so GW prices motion along
+    # it. For the cartpole's cart x (0) beside its pole (1, 2, 4), which the pendulum lacks: GW on
+    # the pole alone cannot see a cart that drifts to the rail's end (experiments/reward_terms.py).
+    # (): none (the paper's).
+    agent_only_dims: Tuple[int, ...] = ()
+    agent_only_weight: float = 1.0
     solver: str = "cg"
     # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
     # index, so that where an episode ends up weighs most; uniform mass cannot tell a trajectory
@@ -172,6 +180,10 @@ class GWILConfig:
             dims = getattr(self, name)
             if dims is not None and (not dims or len(set(dims)) != len(dims) or min(dims) < 0):
                 raise ValueError(f"{name} must be distinct observation indices >= 0, got {dims!r}")
+        if len(set(self.agent_only_dims)) != len(self.agent_only_dims) or min(self.agent_only_dims, default=0) < 0:
+            raise ValueError(f"agent_only_dims must be distinct observation indices >= 0, got {self.agent_only_dims!r}")
+        if not (math.isfinite(self.agent_only_weight) and self.agent_only_weight > 0):
+            raise ValueError(f"agent_only_weight must be finite and > 0, got {self.agent_only_weight!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
@@ -328,6 +340,9 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     if expert.dim_scale is not None:
         check_feature_scale(cfg, env, expert)
         feats = feats / expert.dim_scale
+    if cfg.agent_only_dims:
+        only = compared_obs(ep["obs"], cfg.agent_only_dims, env, f"agent_only_dims of {cfg.agent_env}")
+        feats = jnp.concatenate([feats, cfg.agent_only_weight * only[:, :: cfg.subsample]], -1)
     mask = ep["alive"][:, :: cfg.subsample] > 0
 
     def distances(x, m):
@@ -350,6 +365,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     split = split_batch or (lambda tree: tree)
     env = envs.make(cfg.agent_env)
     check_obs_dims(cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")  # now, not when traced
+    check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
     expert = expert_side(cfg, demo, envs.make(cfg.expert_env))
     check_feature_scale(cfg, env, expert)
     C_e, a = expert.C_e, expert.a

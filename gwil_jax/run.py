@@ -108,6 +108,11 @@ def parse(argv):
                    help="the expert observation dimensions GW compares (default: all)")
     p.add_argument("--agent-obs-dims", type=cli.index_tuple, metavar="I,J,…",
                    help="the agent observation dimensions GW compares (default: all); the maze's positions: 2,3")
+    p.add_argument("--agent-only-dims", type=cli.index_tuple, metavar="I,J,…",
+                   help="agent observation dimensions appended to its GW features with no counterpart in the "
+                        "demo, so that GW prices any motion along them (the cartpole's cart x: 0; default: none)")
+    p.add_argument("--agent-only-weight", type=float, metavar="W",
+                   help="what --agent-only-dims are multiplied by, in their own units (default 1)")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=STEP_REWARDS,
@@ -203,7 +208,8 @@ def config_from(args) -> GWILConfig:
     kw.update(expert_env=expert_env, agent_env=agent_env)
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
-                        ("agent_obs_dims", "agent_obs_dims"),
+                        ("agent_obs_dims", "agent_obs_dims"), ("agent_only_dims", "agent_only_dims"),
+                        ("agent_only_weight", "agent_only_weight"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("center_rewards", "center_rewards"),

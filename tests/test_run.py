@@ -557,6 +557,40 @@ def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     assert (cfg.expert_obs_dims, cfg.agent_obs_dims) == ((2, 3), (2, 3))
 
 
+def test_agent_only_dims_price_motion_the_demo_has_no_counterpart_for(demo_path):
+    """A cartpole whose pole follows the pendulum demo exactly: with the cart's x as an agent-only
+    dimension its GW² stays 0 while the cart stands still, and a cart that drifts costs, more for
+    a heavier weight."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import agent_side, expert_side, make_gwil
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    pole = np.stack([np.zeros(T), demo.obs[:, 0], demo.obs[:, 1], np.zeros(T), demo.obs[:, 2]], -1)
+    drift = pole.copy()
+    drift[:, 0] = np.linspace(0.0, 1.5, T)  # the cart slides 1.5 m along the rail
+    pendulum, cartpole = envs.make("pendulum_swingup"), envs.make("cartpole_swingup")
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="cartpole_swingup", episode_length=T, subsample=4,
+                     state_only=True, agent_obs_dims=(1, 2, 4), distance_scale="expert", feature_scale="demo_std")
+    solve = jax.jit(lambda C_e, a, C_a, b: gw.solve(C_e, C_a[0], a=a, b=b[0]).cost)
+    costs = {}
+    for name, obs in (("still", pole), ("drift", drift)):
+        ep = {"obs": jnp.asarray(obs[None], jnp.float32), "alive": jnp.ones((1, T)), "action": jnp.zeros((1, T, 1))}
+        for dims, w in (((), 1.0), ((0,), 1.0), ((0,), 3.0)):
+            c = dataclasses.replace(cfg, agent_only_dims=dims, agent_only_weight=w)
+            side = expert_side(c, demo, pendulum)
+            costs[name, dims, w] = float(solve(side.C_e, side.a, *agent_side(c, cartpole, ep, side)))
+    assert max(costs["still", (), 1.0], costs["still", (0,), 1.0], costs["drift", (), 1.0]) < 1e-6, costs
+    assert 1e-4 < costs["drift", (0,), 1.0] < costs["drift", (0,), 3.0], costs
+    cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--agent-only-dims", "0",
+                                     "--agent-only-weight", "2"]))
+    assert (cfg.agent_only_dims, cfg.agent_only_weight) == ((0,), 2.0)
+    with pytest.raises(ValueError, match="agent_only_weight must be finite and > 0"):
+        GWILConfig(agent_only_dims=(0,), agent_only_weight=0.0)
+    with pytest.raises(ValueError, match=r"agent_only_dims of cartpole_swingup \[5\] must lie in 0..4"):
+        make_gwil(dataclasses.replace(cfg, agent_only_dims=(5,)), demo)
+
+
 def test_demo_std_feature_scale_weighs_every_dimension_by_the_demos_spread(demo_path):
     """Under feature_scale 'demo_std' a dimension stretched 10× on both sides (the demo's angular
     velocity and the agent's) leaves both distance matrices as they were; raw, it does not."""
