@@ -55,7 +55,7 @@ import envs  # noqa: E402
 from gw_alignment import AGENT_EXPERT, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos, gw, run  # noqa: E402
 from gwil_jax.gwil import (FEATURE_SCALES, check_obs_dims, compared_obs, demo_dimension_scale,  # noqa: E402
-                           feature_spread, feature_width)
+                           feature_spread, feature_width, with_agent_only)
 
 
 def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str) -> np.ndarray:
@@ -143,9 +143,7 @@ def main(argv=None):
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
-        if args.agent_only_dims:
-            only = np.asarray(obs)[:: args.subsample][:, list(args.agent_only_dims)]
-            x_a = np.concatenate([x_a, args.agent_only_weight * only], 1)
+        x_a = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret)}
         for a in alphas:  # GW² of the plan, and the fused objective it minimises

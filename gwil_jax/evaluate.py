@@ -67,9 +67,11 @@ def mjx_episode(act, env_name: str, key, max_steps: Optional[int] = None, action
         if t % action_repeat == 0:
             action = np.asarray(action_at(act, obs, t))
         state = step(state, jnp.asarray(action))
-        terms = jax.device_get({k[len("reward/"):]: v for k, v in state.metrics.items() if k.startswith("reward/")})
-        rows.append((qpos, obs, action, float(state.reward), terms))
-        if float(state.done):
+        reward, done, terms = jax.device_get(  # one transfer per step
+            (state.reward, state.done, {k[len("reward/"):]: v for k, v in state.metrics.items()
+                                        if k.startswith("reward/")}))
+        rows.append((qpos, obs, action, float(reward), terms))
+        if float(done):
             break
     qpos, obs, action, reward, terms = zip(*rows)
     terms = {k: np.array([t[k] for t in terms], np.float32) for k in terms[0]}

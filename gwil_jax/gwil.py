@@ -280,6 +280,15 @@ def with_time(x: jax.Array, cfg: GWILConfig, spread: jax.Array) -> jax.Array:
     return jnp.concatenate([x, (cfg.time_feature * spread * t)[:, None].astype(x.dtype)], -1)
 
 
+def with_agent_only(x: jax.Array, obs: jax.Array, dims: Tuple[int, ...], weight: float, subsample: int) -> jax.Array:
+    """Features x (..., m, d) of every `subsample`-th step of obs (..., T, d_obs) with `weight` ×
+    obs's dimensions `dims` on those steps appended (`agent_only_dims`): (..., m, d + len(dims));
+    x itself if dims is ()."""
+    if not dims:
+        return x
+    return jnp.concatenate([x, weight * obs[..., ::subsample, :][..., np.asarray(dims)]], -1)
+
+
 class ExpertSide(NamedTuple):
     """The demonstration's half of every GW problem of a run."""
 
@@ -340,9 +349,8 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     if expert.dim_scale is not None:
         check_feature_scale(cfg, env, expert)
         feats = feats / expert.dim_scale
-    if cfg.agent_only_dims:
-        only = compared_obs(ep["obs"], cfg.agent_only_dims, env, f"agent_only_dims of {cfg.agent_env}")
-        feats = jnp.concatenate([feats, cfg.agent_only_weight * only[:, :: cfg.subsample]], -1)
+    check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
+    feats = with_agent_only(feats, ep["obs"], cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
     mask = ep["alive"][:, :: cfg.subsample] > 0
 
     def distances(x, m):
