@@ -223,11 +223,32 @@ def test_vmap_and_jit_equal_single_calls(pairs):
     jitted = jax.jit(gw.solve)
     for k in range(len(Ce)):
         single, compiled = gw.solve(Ce[k], Ca[k]), jitted(Ce[k], Ca[k])
-        np.testing.assert_allclose(compiled.coupling, single.coupling, atol=1e-6)
-        # A batched matmul sums in another order; at ε = 1e-4 that float noise can move a
-        # little mass between near-tied matches, never the cost.
+        # A compiled program, and more so a batched matmul, sums in another order than op-by-op
+        # execution; at ε = 1e-4 that float noise can move a little mass between near-tied
+        # matches (jaxlib 0.10.1: 0.011 of it in one of these pairs), never the cost.
+        np.testing.assert_allclose(compiled.cost, single.cost, rtol=1e-4)
         np.testing.assert_allclose(batched.cost[k], single.cost, rtol=5e-3)
-        assert float(jnp.abs(batched.coupling[k] - single.coupling).sum()) < 0.05
+        for other in (compiled.coupling, batched.coupling[k]):
+            assert float(jnp.abs(other - single.coupling).sum()) < 0.05
+
+
+def test_batched_pseudo_rewards_match_float64_at_200_steps():
+    """Jitted and vmapped over two episodes of 200 compared steps (the main job's shape), the
+    pseudo-rewards equal their definition evaluated in float64. jaxlib 0.10.2's CPU compiler
+    sums this product wrongly (jax-ml/jax#39103): 2.5 % off here, and on cheetah → walker
+    episodes positive rewards; pyproject.toml excludes it. At 40 steps it is exact."""
+    rng = np.random.default_rng(7)
+    n, m = 2, 200
+    Ce = _dist(_walk(rng, m, 5))
+    Ca = jnp.stack([_dist(_walk(rng, m, 5)) for _ in range(n)])
+    plans = jnp.asarray(rng.dirichlet(np.ones(m), size=(n, m)) / m, jnp.float32)  # rows sum to 1/m
+    rewards = np.asarray(jax.jit(jax.vmap(lambda C, plan: gw.pseudo_rewards(Ce, C, plan)))(Ca, plans))
+    ce = np.asarray(Ce, np.float64)
+    for k in range(n):
+        ca, plan = np.asarray(Ca[k], np.float64), np.asarray(plans[k], np.float64)
+        const = (ce**2 @ plan.sum(1))[:, None] + (ca**2 @ plan.sum(0))[None, :]
+        expected = -((const - 2 * ce @ plan @ ca) * plan).sum(0)  # Σ_i (C_e - C_a)² ⊗ plan, column j
+        np.testing.assert_allclose(rewards[k], expected, rtol=1e-4)
 
 
 @pytest.mark.parametrize(
