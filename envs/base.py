@@ -225,3 +225,19 @@ class Task(PipelineEnv):
     def features(self, obs: jax.Array, action: jax.Array, state_only: bool = False) -> jax.Array:
         """The vectors whose distances GW compares: (..., obs + action) or (..., obs)."""
         return obs if state_only else jnp.concatenate([obs, action], axis=-1)
+
+    # The observation dimension holding the root's horizontal velocity (m/s), for a task whose
+    # body goes somewhere (the runners); None where there is none.
+    x_velocity_dim: Optional[int] = None
+
+    def travelled(self, obs: jax.Array) -> jax.Array:
+        """(..., T) metres travelled along x by each step of observations (..., T, d_obs) since the
+        first: x_t - x_0 = Σ_{s=1..t} v_s dt, v the root's horizontal velocity, which the
+        observations hold though (as dm_control's) not the position. Exact under MuJoCo's
+        semi-implicit Euler with one physics step per env step (the cheetah); with the walker's 10
+        it is off by 3 cm over 200 random steps."""
+        if self.x_velocity_dim is None:
+            raise ValueError(f"{type(self).__name__} observes no horizontal velocity to integrate")
+        dt = float(self.mj_model.opt.timestep) * self._n_frames  # brax's `dt` is an array, traced under jit
+        step = jnp.asarray(obs)[..., 1:, self.x_velocity_dim] * dt
+        return jnp.concatenate([jnp.zeros_like(step[..., :1]), jnp.cumsum(step, axis=-1)], axis=-1)

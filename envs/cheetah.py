@@ -33,10 +33,11 @@ class CheetahRun(base.Task):
         return jnp.concatenate([data.qpos[1:], data.qvel])
 
     render_camera = "side"
+    x_velocity_dim = 8  # qvel's first entry, the root's x
 
     def qpos_from_obs(self, obs):
         # The root's x is not observed: integrate its velocity (the side camera tracks the body).
-        x = np.concatenate([[0.0], np.cumsum(obs[:-1, 8]) * float(self.dt)])
+        x = np.asarray(self.travelled(obs), np.float64)
         return np.concatenate([x[:, None], obs[:, :8]], axis=1)
 
     def speed(self, data):

@@ -31,6 +31,7 @@ class Walker(base.Task):
         return jnp.concatenate([orientations, data.xpos[self._torso, 2:3], data.qvel])
 
     render_camera = "side"
+    x_velocity_dim = 16  # qvel is (rootz, rootx, rooty, the legs' six)
 
     def horizontal_velocity(self, data):
         return data.sensordata[self._speed_sensor]

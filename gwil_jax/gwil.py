@@ -77,6 +77,14 @@ class GWILConfig:
     # (): none (the paper's).
     agent_only_dims: Tuple[int, ...] = ()
     agent_only_weight: float = 1.0
+    # The distance travelled along x so far (`envs.Task.travelled`, both tasks must be runners)
+    # as one more GW feature of both sides, × one weight w: w = travel_feature × the demo's largest
+    # feature distance / the range of its travel, so at 1 the demo's travel spans as much as its
+    # other features. The runners observe their velocities, not their x, and one constant added
+    # to a feature of every step keeps every distance: without it a steady speed is invisible to
+    # GW, and a walker pedalling on its back in place matches the running cheetah better than the
+    # walker expert (experiments/travel_feature.py). 0: off (the paper's).
+    travel_feature: float = 0.0
     solver: str = "cg"
     # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
     # index, so that where an episode ends up weighs most; uniform mass cannot tell a trajectory
@@ -194,7 +202,7 @@ class GWILConfig:
         if -(-compared // self.gw_coarsen) < 2:
             raise ValueError(f"gw_coarsen {self.gw_coarsen} leaves one coarse step of the {compared} compared "
                              "in each episode: GW needs at least 2")
-        for name in ("time_feature", "time_alignment", "start_anchor"):
+        for name in ("time_feature", "time_alignment", "start_anchor", "travel_feature"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.external_reward_weight):
@@ -297,6 +305,7 @@ class ExpertSide(NamedTuple):
     agent_scale: Optional[jax.Array]  # () what agent distances are divided by; None: their own max
     spread: jax.Array  # () the demo's largest feature distance (before any time feature)
     dim_scale: Optional[jax.Array]  # (d_E,) what each feature dimension is divided by; None: raw
+    travel_weight: Optional[jax.Array]  # () what the metres travelled are multiplied by; None: off
 
 
 def demo_dimension_scale(x_e: np.ndarray) -> np.ndarray:
@@ -325,17 +334,30 @@ def check_feature_scale(cfg: GWILConfig, env: envs.Task, expert: ExpertSide) -> 
                          f"{expert.dim_scale.shape[0]}: choose matching agent_obs_dims/expert_obs_dims")
 
 
+def check_travels(cfg: GWILConfig, expert: envs.Task, agent: envs.Task) -> None:
+    """ValueError unless both tasks observe a horizontal velocity (`travel_feature` integrates it)."""
+    lacking = [name for name, task in ((cfg.expert_env, expert), (cfg.agent_env, agent)) if task.x_velocity_dim is None]
+    if lacking:
+        raise ValueError(f"travel_feature needs tasks whose bodies go somewhere (the runners); "
+                         f"{' and '.join(lacking)} observe no horizontal velocity")
+
+
 def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
     x_e = expert_features(demo, expert, cfg)
     dim_scale = jnp.asarray(demo_dimension_scale(x_e)) if cfg.feature_scale == "demo_std" else None
     x_e = jnp.asarray(x_e)
     if dim_scale is not None:
         x_e = x_e / dim_scale
+    travel_weight = None
+    if cfg.travel_feature > 0:
+        travel = expert.travelled(demo.obs)[:: cfg.subsample]
+        travel_weight = cfg.travel_feature * feature_spread(x_e) / jnp.maximum(jnp.ptp(travel), 1e-12)
+        x_e = jnp.concatenate([x_e, travel_weight * travel[:, None]], -1)
     spread = feature_spread(x_e)
     x_e = with_time(x_e, cfg, spread)
     agent_scale = feature_spread(x_e) if cfg.distance_scale == "expert" else None
     return ExpertSide(gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure),
-                      agent_scale, spread, dim_scale)
+                      agent_scale, spread, dim_scale, travel_weight)
 
 
 def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
@@ -351,6 +373,9 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
         feats = feats / expert.dim_scale
     check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
     feats = with_agent_only(feats, ep["obs"], cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
+    if expert.travel_weight is not None:
+        travel = env.travelled(ep["obs"])[:, :: cfg.subsample, None]
+        feats = jnp.concatenate([feats, (expert.travel_weight * travel).astype(feats.dtype)], -1)
     mask = ep["alive"][:, :: cfg.subsample] > 0
 
     def distances(x, m):
@@ -374,7 +399,10 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     env = envs.make(cfg.agent_env)
     check_obs_dims(cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")  # now, not when traced
     check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
-    expert = expert_side(cfg, demo, envs.make(cfg.expert_env))
+    expert_task = envs.make(cfg.expert_env)
+    if cfg.travel_feature > 0:
+        check_travels(cfg, expert_task, env)
+    expert = expert_side(cfg, demo, expert_task)
     check_feature_scale(cfg, env, expert)
     C_e, a = expert.C_e, expert.a
     T, k = cfg.episode_length, cfg.subsample

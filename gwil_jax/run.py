@@ -138,6 +138,9 @@ def parse(argv):
     p.add_argument("--start-anchor", type=float, metavar="W",
                    help="add W × a start anchor to each GW problem (fused GW: matching steps at different "
                         "distances from their own trajectory's first step costs; default 0: off)")
+    p.add_argument("--travel-feature", type=float, metavar="W",
+                   help="the runners' distance travelled along x as one more GW feature of both trajectories: "
+                        "the demo's travel spans W × its largest feature distance (cheetah_walker; default 0: off)")
     cli.add_sac_flags(p)  # the paper's code: --hidden 1024,1024 --lr 1e-4 --init-alpha 0.1
     p.add_argument("--seeds", type=int, help="independent agents trained together (vmapped; default 1)")
     p.add_argument("--seed", type=int,
@@ -217,7 +220,8 @@ def config_from(args) -> GWILConfig:
                         ("feature_scale", "feature_scale"),
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
                         ("time_feature", "time_feature"), ("time_alignment", "time_alignment"),
-                        ("start_anchor", "start_anchor"), ("gw_coarsen", "gw_coarsen"),
+                        ("start_anchor", "start_anchor"), ("travel_feature", "travel_feature"),
+                        ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):
         if getattr(args, flag) is not None:

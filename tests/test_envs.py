@@ -29,6 +29,9 @@ ROLLOUTS = [
     ("walker_walk", envs.FAST, 10, 1e-4, 0.03),
 ]
 
+# m: `Task.travelled` against the root's x over the rollout (the walker's measured 0.019 at 50 steps).
+TRAVEL_TOL = {"cheetah_run": 1e-5, "walker_walk": 0.03}
+
 
 def _flat(observation):
     return np.concatenate([np.ravel(v) for v in observation.values()])
@@ -77,6 +80,10 @@ def test_dm_control_parity(name, settings, steps, qpos_tol, reward_rtol):
     if recovered is not None:
         diff = (recovered - np.stack(qpos))[:, 1:] if name == "cheetah_run" else recovered - np.stack(qpos)
         np.testing.assert_allclose((diff + np.pi) % (2 * np.pi) - np.pi, 0.0, atol=1e-5)
+    if env.x_velocity_dim is not None:  # a runner: the x it does not observe, from the velocity it does
+        x = np.stack(qpos)[:, env.mj_model.joint("rootx").qposadr[0]]
+        # Exact for one physics step per env step (the cheetah); the walker takes 10 per env step.
+        np.testing.assert_allclose(env.travelled(np.stack(obs)), x - x[0], atol=TRAVEL_TOL[name])
     if steps == 50:  # same observation and reward as dm_control after the same steps
         np.testing.assert_allclose(state.obs, _flat(ts.observation), atol=max(1e-4, 10 * qpos_tol))
 

@@ -591,6 +591,42 @@ def test_agent_only_dims_price_motion_the_demo_has_no_counterpart_for(demo_path)
         make_gwil(dataclasses.replace(cfg, agent_only_dims=(5,)), demo)
 
 
+def test_travel_feature_makes_a_steady_speed_visible(demo_path):
+    """The walker expert's demo and the same demo 1 m/s faster throughout have the same GW
+    distances (a constant added to a feature of every step), and different ones once the distance
+    travelled is a feature of both sides; the demo's travel then spans travel_feature × its other
+    features' largest distance. Non-runners are refused before anything is traced."""
+    from gwil_jax.gwil import agent_side, expert_side, feature_spread, make_gwil
+
+    cheetah, walker = envs.make("cheetah_run"), envs.make("walker_walk")
+    demo, walk = demos.load(demos.shipped("cheetah_run")), demos.load(demos.shipped("walker_walk"))
+    faster = walk.obs.copy()
+    faster[:, walker.x_velocity_dim] += 1.0
+    cfg = GWILConfig(expert_env="cheetah_run", agent_env="walker_walk", episode_length=len(walk.obs), subsample=10)
+    distances = {}
+    for w in (0.0, 2.0):
+        c = dataclasses.replace(cfg, travel_feature=w)
+        side = expert_side(c, demo, cheetah)
+        for name, obs in (("walk", walk.obs), ("faster", faster)):
+            ep = {"obs": jnp.asarray(obs[None]), "action": jnp.asarray(walk.action[None]),
+                  "alive": jnp.ones((1, len(obs)))}
+            distances[name, w] = np.asarray(agent_side(c, walker, ep, side)[0][0])
+        if w:
+            travel = np.asarray(cheetah.travelled(demo.obs))[:: c.subsample]
+            plain = jnp.asarray(cheetah.features(jnp.asarray(demo.obs), jnp.asarray(demo.action)))[:: c.subsample]
+            np.testing.assert_allclose(float(side.travel_weight) * np.ptp(travel), w * float(feature_spread(plain)),
+                                       rtol=1e-5)
+    np.testing.assert_allclose(distances["walk", 0.0], distances["faster", 0.0], atol=1e-6)
+    assert np.abs(distances["walk", 2.0] - distances["faster", 2.0]).max() > 0.1
+    assert not np.allclose(distances["walk", 2.0], distances["walk", 0.0], atol=1e-2)
+    cfg = run.config_from(run.parse(["--pair", "cheetah_walker", "--travel-feature", "3"]))
+    assert cfg.travel_feature == 3.0
+    with pytest.raises(ValueError, match="travel_feature must be finite and >= 0"):
+        GWILConfig(travel_feature=-1.0)
+    with pytest.raises(ValueError, match="pendulum_swingup and cartpole_swingup observe no horizontal velocity"):
+        make_gwil(GWILConfig(travel_feature=1.0), demos.load(demo_path))
+
+
 def test_demo_std_feature_scale_weighs_every_dimension_by_the_demos_spread(demo_path):
     """Under feature_scale 'demo_std' a dimension stretched 10× on both sides (the demo's angular
     velocity and the agent's) leaves both distance matrices as they were; raw, it does not."""
