@@ -303,7 +303,7 @@ class ExpertSide(NamedTuple):
     C_e: jax.Array  # (T_E / subsample,) ** 2 distances between the demo's features, max 1
     a: jax.Array  # (T_E / subsample,) the demo's trajectory measure, sums to 1
     agent_scale: Optional[jax.Array]  # () what agent distances are divided by; None: their own max
-    spread: jax.Array  # () the demo's largest feature distance (before any time feature)
+    spread: jax.Array  # () the demo's largest feature distance (travel included, before any time feature)
     dim_scale: Optional[jax.Array]  # (d_E,) what each feature dimension is divided by; None: raw
     travel_weight: Optional[jax.Array]  # () what the metres travelled are multiplied by; None: off
 
