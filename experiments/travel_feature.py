@@ -24,7 +24,6 @@ A ranking only. Writes JSON (default experiments/results/travel_feature_cheetah_
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -35,6 +34,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import envs  # noqa: E402
+from experiments.loop import write_result  # noqa: E402
 from gw_alignment import AGENT_EXPERT, as_episode, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos  # noqa: E402
 from gwil_jax.gwil import GWILConfig, expert_side, make_gwil  # noqa: E402
@@ -56,10 +56,10 @@ def main(argv=None):
     if any(r < 0 or not np.isfinite(r) for r in args.ratios):
         p.error(f"--ratios must be finite and >= 0, got {args.ratios}")
     demo = demos.load(demos.shipped(EXPERT_ENV))
-    walker = envs.make(AGENT_ENV)
+    cheetah, walker = envs.make(EXPERT_ENV), envs.make(AGENT_ENV)
     length = walker.episode_length
     trajs = candidates(AGENT_ENV, args.policy, args.seed, length, EXPERT_ENV, demo)
-    travel = float(envs.make(EXPERT_ENV).travelled(demo.obs)[-1])
+    travel = float(cheetah.travelled(demo.obs)[-1])
     table = {name: {"true_return": ret, "speed_m_s": float(np.mean(obs[:, walker.x_velocity_dim]))}
              for name, (obs, _, ret) in trajs.items()}
     ranks = {}
@@ -73,7 +73,7 @@ def main(argv=None):
             table[name][col] = float(gw_of(as_episode(obs[:length], action[:length], length)))
         ranked = sorted(table, key=lambda n: table[n][col])
         runner_up = ranked[1] if ranked[0] == AGENT_EXPERT else ranked[0]
-        side = expert_side(cfg, demo, envs.make(EXPERT_ENV))
+        side = expert_side(cfg, demo, cheetah)  # for its travel weight
         ranks[col] = {"weight_per_m": None if side.travel_weight is None else float(side.travel_weight),
                       "expert_rank": ranked.index(AGENT_EXPERT) + 1,
                       "expert_over_best_other": table[AGENT_EXPERT][col] / table[runner_up][col],
@@ -90,13 +90,10 @@ def main(argv=None):
           + " ".join(f"{ranks[c]['expert_rank']:10d}" for c in cols))
     print(f"{'walker expert / best other':44s} {'':7s} {'':6s} "
           + " ".join(f"{ranks[c]['expert_over_best_other']:10.2f}" for c in cols))
-    out = args.out or os.path.join("experiments", "results", "travel_feature_cheetah_walker.json")
-    os.makedirs(os.path.dirname(out) or ".", exist_ok=True)
-    with open(out, "w") as f:
-        json.dump({"demo": EXPERT_ENV, "agent": AGENT_ENV, "demo_travel_m": travel,
-                   "subsample": args.subsample, "gw_starts": args.gw_starts, "distance_scale": args.distance_scale,
-                   "policies": args.policy, "table": table, "ranks": ranks,
-                   "device": jax.devices()[0].device_kind}, f, indent=1)
+    write_result(args.out or os.path.join("experiments", "results", "travel_feature_cheetah_walker.json"),
+                 {"demo": EXPERT_ENV, "agent": AGENT_ENV, "demo_travel_m": travel, "subsample": args.subsample,
+                  "gw_starts": args.gw_starts, "distance_scale": args.distance_scale, "policies": args.policy,
+                  "table": table, "ranks": ranks, "device": jax.devices()[0].device_kind})
 
 
 if __name__ == "__main__":

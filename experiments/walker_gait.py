@@ -26,13 +26,14 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from envs.walker import Walker  # noqa: E402
 from gwil_jax import cli, demos, policy  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 
 # Indices into walker_walk's observation. The torso's xx orientation is the cosine of its pitch
 # (the walker is planar): 1 upright, 0 lying, -1 upside down. qvel is (rootz, rootx, rooty, then
 # the six leg joints).
-UPRIGHT, HEIGHT, X_VELOCITY, LEG_JOINT_VELOCITIES = 0, 14, 16, slice(18, 24)
+UPRIGHT, HEIGHT, X_VELOCITY, LEG_JOINT_VELOCITIES = 0, 14, Walker.x_velocity_dim, slice(18, 24)
 
 
 def gait(obs: np.ndarray, total: float) -> dict:
