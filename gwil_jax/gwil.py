@@ -83,7 +83,9 @@ class GWILConfig:
     # other features. The runners observe their velocities, not their x, and one constant added
     # to a feature of every step keeps every distance: without it a steady speed is invisible to
     # GW, and a walker pedalling on its back in place matches the running cheetah better than the
-    # walker expert (experiments/travel_feature.py). 0: off (the paper's).
+    # walker expert (experiments/travel_feature.py ranks the walker expert first from 3 on, under
+    # distance_scale 'expert'). Trained on the CPU preset at 1, 3 and 10, SAC did not climb it: the
+    # walker stayed put (experiments/README.md, "Cheetah → walker"). 0: off (the paper's).
     travel_feature: float = 0.0
     solver: str = "cg"
     # The measure a trajectory's steps carry in GW. "uniform": the paper's. "ramp": mass ∝ step
