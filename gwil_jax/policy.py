@@ -90,7 +90,8 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
             if step is None:
                 raise ValueError(f"this policy observes time: pass step, the episode's step index (of {horizon})")
             obs = observation_with_time(obs, step, horizon)
-        return np.asarray(act(obs))
+        with jax.default_matmul_precision("highest"):  # not a GPU's TF32: the same action on every backend
+            return np.asarray(act(obs))
 
     policy.env_name = env_name
     policy.observation_size, policy.action_size = obs_size, env.action_size

@@ -182,12 +182,15 @@ def make_trainer(cfg: TrainConfig, env: Optional[envs.Task] = None) -> Trainer:
     def record(state: TrainState, key):
         """One deterministic episode of the raw task (with `demo_env_kwargs`): obs (T, d_obs),
         action (T, d_act), reward, done (T,); steps after the first done are marked by `valid` =
-        False. Each policy action is held for `action_repeat` task steps, all of them recorded."""
+        False. Each policy action is held for `action_repeat` task steps, all of them recorded.
+        The actor runs at full float32 matmul precision, as `policy.load`'s does, so that the
+        loaded policy re-acts the demo on any backend (a GPU's default TF32 differs by ~1e-4)."""
         first = demo_env.reset(key)
 
         def one_step(carry, t):
             env_state, alive, held = carry
-            fresh = agent.act(state.agent.actor, env_state.obs, deterministic=True)
+            with jax.default_matmul_precision("highest"):
+                fresh = agent.act(state.agent.actor, env_state.obs, deterministic=True)
             action = jnp.where(t % repeat == 0, fresh, held)
             nxt = demo_env.step(env_state, action)
             out = dict(obs=env_state.obs, action=action, reward=nxt.reward, valid=alive > 0)

@@ -134,6 +134,23 @@ def test_expert_cli_trains_records_and_resumes_exactly(tmp_path, capsys, ctrl_c_
     assert policy.load(stopped).env_name == "pendulum_swingup" and not os.path.exists(tmp_path / "half.npz")
 
 
+def test_the_demo_is_recorded_at_full_float32_matmul_precision():
+    """The recorded demo's actions come from the actor at HIGHEST precision, as `policy.load`'s
+    do: a GPU's default (TF32) put them 1e-4 from the loaded policy's. On a CPU the values are the
+    same either way, so the lowered program is what shows it."""
+    from gwil_jax import train
+
+    trainer = train.make_trainer(train_expert.config_from(train_expert.parse(TINY)))
+    state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    program = jax.jit(trainer.record).lower(state, jax.random.PRNGKey(1)).as_text()
+    kernels = {f"tensor<{a}x{b}xf32>" for a, b in
+               (leaf.shape for leaf in jax.tree.leaves(state.agent.actor) if leaf.ndim == 2)}
+    actor_matmuls = [line for line in program.splitlines()
+                     if "dot_general" in line and any(k in line for k in kernels)]
+    assert len(actor_matmuls) == len(kernels) >= 2
+    assert all("precision = [HIGHEST, HIGHEST]" in line for line in actor_matmuls), actor_matmuls
+
+
 @pytest.mark.parametrize(
     "extra,message",
     [
