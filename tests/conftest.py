@@ -15,6 +15,10 @@ import pytest
 # 2 cores. Set here, before jax is imported, so that xdist's workers and the tests'
 # subprocesses inherit it.
 os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
+# The suite is CI's, written for CPU jax: on a machine with a GPU it runs on the CPU too, unless
+# told otherwise (JAX_PLATFORMS=cuda; then also XLA_PYTHON_CLIENT_PREALLOCATE=false, since each
+# xdist worker would otherwise claim 75 % of the GPU's memory).
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE = tempfile.mkdtemp(prefix="gwil_jax-test-jax-cache-")
