@@ -19,6 +19,11 @@ os.environ.setdefault("JAX_DISABLE_MOST_OPTIMIZATIONS", "1")
 # told otherwise (JAX_PLATFORMS=cuda; then also XLA_PYTHON_CLIENT_PREALLOCATE=false, since each
 # xdist worker would otherwise claim 75 % of the GPU's memory).
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# On a GPU, XLA's Triton GEMM fusion aborts the process while compiling the tests' tiny GWIL
+# iteration (jax 0.11.2, H200: triton_tiling_propagation.cc "Check failed: src_fragment_it !=
+# src_fragments_order.end()"); with it off those tests pass. Our GPU runs' sizes compile with it.
+if os.environ["JAX_PLATFORMS"] != "cpu" and "xla_gpu_enable_triton_gemm" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_gpu_enable_triton_gemm=false".strip()
 
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _SESSION_CACHE = tempfile.mkdtemp(prefix="gwil_jax-test-jax-cache-")
