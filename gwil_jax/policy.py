@@ -42,7 +42,11 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     `action_size` (that task's, before any time input), `action_repeat` (task steps each
     action is held for, as in training; 1 for GWIL agents) and `horizon`: for a run with
     `--observe-time`, its episode length T, and the function then needs `step`, the index of
-    the episode's step (it sees obs and step / T); None otherwise (`step` is ignored)."""
+    the episode's step (it sees obs and step / T); None otherwise (`step` is ignored). And
+    `jax_act`, the jitted JAX function behind it, for use inside JAX code: observations
+    (..., d), d = `observation_size` (+ 1, step / T, with a horizon) → actions (..., `action_size`)
+    in [-1, 1]. The actor runs at full float32 matmul precision on every backend (a GPU's default
+    TF32 moves actions by ~1e-4)."""
     config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
     if not os.path.isfile(config_path):
         raise FileNotFoundError(f"{config_path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
@@ -79,7 +83,11 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
             raise ValueError(f"{policy_path} does not hold this run's policy ({type(e).__name__}: {e})") from None
     if not expert:
         params = jax.tree.map(lambda x: x[seed], params)
-    act = jax.jit(lambda obs: agent.act(params, obs, deterministic=True))
+
+    @jax.jit
+    def jax_act(obs: jax.Array) -> jax.Array:
+        with jax.default_matmul_precision("highest"):  # not a GPU's TF32: the same action on every backend
+            return agent.act(params, obs, deterministic=True)
 
     def policy(obs: np.ndarray, step: Optional[int] = None) -> np.ndarray:
         obs = np.asarray(obs, np.float32)
@@ -90,11 +98,11 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
             if step is None:
                 raise ValueError(f"this policy observes time: pass step, the episode's step index (of {horizon})")
             obs = observation_with_time(obs, step, horizon)
-        with jax.default_matmul_precision("highest"):  # not a GPU's TF32: the same action on every backend
-            return np.asarray(act(obs))
+        return np.asarray(jax_act(obs))
 
     policy.env_name = env_name
     policy.observation_size, policy.action_size = obs_size, env.action_size
     policy.action_repeat = int(cfg.get("action_repeat", 1))
     policy.horizon = horizon
+    policy.jax_act = jax_act
     return policy

@@ -707,6 +707,17 @@ def test_shipped_maze_policy_reaches_the_goal():
     assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
 
 
+def test_a_loaded_policy_acts_at_full_float32_matmul_precision():
+    """`policy.load`'s actor runs at HIGHEST precision, as the recorded demos' does: a GPU's
+    default (TF32) moves actions by ~1e-4. On a CPU the values are the same either way, so the
+    lowered program is what shows it."""
+    act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
+    obs = np.zeros((3, act.observation_size), np.float32)
+    np.testing.assert_array_equal(act(obs), np.asarray(act.jax_act(obs)))
+    matmuls = [line for line in act.jax_act.lower(obs).as_text().splitlines() if "dot_general" in line]
+    assert len(matmuls) >= 2 and all("precision = [HIGHEST, HIGHEST]" in line for line in matmuls), matmuls
+
+
 def test_resume_counts_fields_an_older_config_lacks_as_their_defaults(tmp_path):
     cfg = cli.json_fields(GWILConfig())
     older = {k: v for k, v in cfg.items() if k != "gw_coarsen"}  # written before the field existed
