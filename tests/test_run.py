@@ -18,6 +18,7 @@ from gwil_jax import checkpoint, cli, demos, evaluate, policy, run, train_expert
 from gwil_jax.gwil import GWILConfig
 
 PENDULUM_DEMO = demos.shipped("pendulum_swingup")
+SHIPPED_MAZE_POLICY = os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu")
 
 
 @pytest.fixture(scope="module")
@@ -702,7 +703,7 @@ def test_sac_flags_override_the_preset_and_reject_bad_values():
 def test_shipped_maze_policy_reaches_the_goal():
     """The GWIL policy learned on the CPU with the maze's pair settings (experiments/README.md),
     in our MJX task."""
-    act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
+    act = policy.load(SHIPPED_MAZE_POLICY)
     ep = evaluate.mjx_episode(act, "point_mass_maze_reflected", jax.random.PRNGKey(0), 300)
     assert ep.total == 1.0 and len(ep.reward) < 300, (ep.total, len(ep.reward))
 
@@ -711,7 +712,7 @@ def test_a_loaded_policy_acts_at_full_float32_matmul_precision():
     """`policy.load`'s actor runs at HIGHEST precision, as the recorded demos' does: a GPU's
     default (TF32) moves actions by ~1e-4. On a CPU the values are the same either way, so the
     lowered program is what shows it."""
-    act = policy.load(os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu"))
+    act = policy.load(SHIPPED_MAZE_POLICY)
     obs = np.zeros((3, act.observation_size), np.float32)
     np.testing.assert_array_equal(act(obs), np.asarray(act.jax_act(obs)))
     matmuls = [line for line in act.jax_act.lower(obs).as_text().splitlines() if "dot_general" in line]
