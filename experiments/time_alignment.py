@@ -26,7 +26,10 @@ pays 0, as Theorem 1 asks. Unlike the time term it leaves the pace free.
 
 `--agent-only-dims 0` appends the cartpole's cart x (× `--agent-only-weight`) to the agent's
 features, with no counterpart in the demo, as the main job's flags do: a cart held still adds
-nothing to the agent's distances, one that drifts distorts them.
+nothing to the agent's distances, one that drifts distorts them. With `--term start
+--agent-only-scope anchor` they enter the anchor's distances from the start alone (the main job's
+`--agent-only-scope anchor`): GW's distances stay the pole's, and a cart parked far out pays in the
+anchor for every step it stays there.
 
 `--feature-scale demo_std` first divides each feature dimension of both sides by the demo's std
 along it (the main job's `--feature-scale`): the pendulum's angular velocity then no longer drowns
@@ -43,7 +46,7 @@ import argparse
 import json
 import os
 import sys
-from typing import Tuple
+from typing import Optional, Tuple
 
 import jax.numpy as jnp
 import numpy as np
@@ -58,26 +61,29 @@ from gwil_jax.gwil import (FEATURE_SCALES, check_obs_dims, compared_obs, demo_di
                            feature_spread, feature_width, with_agent_only)
 
 
-def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str) -> np.ndarray:
+def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str,
+                from_start: Optional[np.ndarray] = None) -> np.ndarray:
     """(n, m) cost of matching expert step i with agent step j, from the distance matrices C_e
     (n, n) and C_a (m, m) of two trajectories: "time", (t_i / n − t_j / m)² with t the step's
-    midpoint; "start", (C_e[i, 0] − C_a[j, 0])², each step's distance from its trajectory's start."""
+    midpoint; "start", (C_e[i, 0] − d_j)², each step's distance from its trajectory's start, d_j
+    = `from_start` (m,) where given (the agent-only dimensions of the anchor alone), else C_a[j, 0]."""
     n, m = len(C_e), len(C_a)
     if term == "time":
         u_e, u_a = (np.arange(n) + 0.5) / n, (np.arange(m) + 0.5) / m
     else:
-        u_e, u_a = C_e[:, 0], C_a[:, 0]
+        u_e, u_a = C_e[:, 0], (C_a[:, 0] if from_start is None else from_start)
     return (u_e[:, None] - u_a[None]) ** 2
 
 
-def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float, term: str = "time") -> Tuple[float, float]:
+def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float, term: str = "time",
+              from_start: Optional[np.ndarray] = None) -> Tuple[float, float]:
     """GW² of the fused-GW plan θ between uniform measures on C_e (n, n) and C_a (m, m), with the
-    `linear_cost` M of `term` weighted 1 − alpha (alpha = 1: plain GW), and <M, θ>."""
+    `linear_cost` M of `term` (and `from_start`) weighted 1 − alpha (alpha = 1: plain GW), and <M, θ>."""
     import ot
 
     n, m = len(C_e), len(C_a)
     p, q = ot.unif(n), ot.unif(m)
-    M = linear_cost(C_e, C_a, term)
+    M = linear_cost(C_e, C_a, term, from_start)
     if alpha == 1.0:
         plan = ot.gromov.gromov_wasserstein(C_e, C_a, p, q, "square_loss")
     else:
@@ -104,11 +110,17 @@ def main(argv=None):
                    help="agent observation dimensions appended to its features with no demo counterpart, as the "
                         "main job's --agent-only-dims (the cartpole's cart x: 0)")
     p.add_argument("--agent-only-weight", type=float, default=1.0, help="what --agent-only-dims are multiplied by")
+    p.add_argument("--agent-only-scope", choices=["gw", "anchor"], default="gw",
+                   help="where --agent-only-dims enter: GW's distances (and so the anchor's), or the start "
+                        "anchor's distances from the start alone, as the main job's --agent-only-scope")
     p.add_argument("--term", choices=["time", "start"], default="time",
                    help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
+    if args.agent_only_scope == "anchor" and not (args.term == "start" and args.agent_only_dims):
+        p.error("--agent-only-scope anchor puts --agent-only-dims into the start anchor alone: it needs "
+                "--term start and --agent-only-dims")
     try:
         alphas = [float(a) for a in args.alphas.split(",")]
     except ValueError:
@@ -143,11 +155,17 @@ def main(argv=None):
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
-        x_a = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
+        x_only = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
+        from_start = None
+        if args.agent_only_scope == "anchor":  # GW on x_a; the anchor's distances from the start on x_only
+            unit = demo_max if scale is not None else feature_spread(x_a)
+            from_start = np.asarray(jnp.linalg.norm(x_only - x_only[0], axis=-1) / unit, np.float64)
+        else:
+            x_a = x_only
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret)}
         for a in alphas:  # GW² of the plan, and the fused objective it minimises
-            gw2, linear = fused_gw2(C_e, C_a, a, args.term)
+            gw2, linear = fused_gw2(C_e, C_a, a, args.term, from_start)
             table[name][f"alpha={a}"], table[name][f"alpha={a} objective"] = gw2, a * gw2 + (1 - a) * linear
     cols = [f"alpha={a}" for a in alphas]
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
@@ -174,6 +192,7 @@ def main(argv=None):
                    "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
                    "distance_scale": args.distance_scale, "feature_scale": args.feature_scale, "term": args.term,
                    "agent_only_dims": list(args.agent_only_dims), "agent_only_weight": args.agent_only_weight,
+                   "agent_only_scope": args.agent_only_scope,
                    "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 

@@ -139,16 +139,17 @@ def time_alignment_cost(a: jax.Array, b: jax.Array) -> jax.Array:
     return jnp.where(valid, (s[:, None] - u[None, :]) ** 2, 0.0)
 
 
-def start_anchor_cost(C_e: jax.Array, C_a: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+def start_anchor_cost(from_start_e: jax.Array, from_start_a: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
     """(n, m) squared difference of each step's distance from its own trajectory's first step,
-    (C_e[i, 0] - C_a[j, 0])², between trajectories with distances C_e (n, n), C_a (m, m) and
-    masses a (n,), b (m,); zero-mass steps get 0. Both trajectories start in their task's initial
-    state, so as `solve`'s `linear_cost` it charges a coupling for matching a step far from the
-    demo's start with one near the agent's: the demo's upright rest with a hanging pole (a mirror
-    image every GW² is blind to). An isometric copy from the same start still costs 0 on the
-    diagonal, and unlike `time_alignment_cost` the pace is free."""
+    (d_e[i] - d_a[j])², between trajectories whose steps lie at distances d_e = `from_start_e`
+    (n,) and d_a = `from_start_a` (m,) from their first (C_e[:, 0] and C_a[:, 0] of their
+    distance matrices) and carry masses a (n,), b (m,); zero-mass steps get 0. Both trajectories
+    start in their task's initial state, so as `solve`'s `linear_cost` it charges a coupling for
+    matching a step far from the demo's start with one near the agent's: the demo's upright rest
+    with a hanging pole (a mirror image every GW² is blind to). An isometric copy from the same
+    start still costs 0 on the diagonal, and unlike `time_alignment_cost` the pace is free."""
     valid = (a > 0)[:, None] & (b > 0)[None, :]
-    return jnp.where(valid, (C_e[:, :1] - C_a[:, 0][None, :]) ** 2, 0.0)
+    return jnp.where(valid, (from_start_e[:, None] - from_start_a[None, :]) ** 2, 0.0)
 
 
 def _cost_given(C_e, C_a, T, CTC):

@@ -35,6 +35,7 @@ from gwil_jax.train import require_positive, sac_updates
 MEASURES = ("uniform", "ramp", "mixed")
 STEP_REWARDS = ("distortion", "share", "episode")
 FEATURE_SCALES = ("none", "demo_std")
+AGENT_ONLY_SCOPES = ("gw", "anchor")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
@@ -77,6 +78,13 @@ class GWILConfig:
     # (): none (the paper's).
     agent_only_dims: Tuple[int, ...] = ()
     agent_only_weight: float = 1.0
+    # Where agent_only_dims enter: "gw", GW's distances (and so the start anchor's, read off them);
+    # "anchor", only the start anchor's distance of each step from its episode's first, GW's staying
+    # the shared dimensions'. There a cart that stays far out pays for every step it stays, matched
+    # to the demo's steps at their own distance from its start, where in GW's distances each move
+    # of the cart distorts them, the swing-up's too (experiments/README.md, "The cart's x in the
+    # anchor alone"). Needs start_anchor > 0.
+    agent_only_scope: str = "gw"
     # The distance travelled along x so far (`envs.Task.travelled`, both tasks must be runners)
     # as one more GW feature of both sides, × one weight w: w = travel_feature × the demo's largest
     # feature distance / the range of its travel, so at 1 the demo's travel spans as much as its
@@ -194,6 +202,11 @@ class GWILConfig:
             raise ValueError(f"agent_only_dims must be distinct observation indices >= 0, got {self.agent_only_dims!r}")
         if not (math.isfinite(self.agent_only_weight) and self.agent_only_weight > 0):
             raise ValueError(f"agent_only_weight must be finite and > 0, got {self.agent_only_weight!r}")
+        if self.agent_only_scope not in AGENT_ONLY_SCOPES:
+            raise ValueError(f"agent_only_scope must be one of {AGENT_ONLY_SCOPES}, not {self.agent_only_scope!r}")
+        if self.agent_only_scope == "anchor" and not (self.agent_only_dims and self.start_anchor > 0):
+            raise ValueError("agent_only_scope 'anchor' puts agent_only_dims into the start anchor alone: it needs "
+                             "agent_only_dims and start_anchor > 0")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
@@ -362,29 +375,57 @@ def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
                       agent_scale, spread, dim_scale, travel_weight)
 
 
-def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
-               expert: ExpertSide) -> Tuple[jax.Array, jax.Array]:
-    """The agent episodes' half of their GW problems: C_a (n, m, m), the distances between each
-    episode's features on every `subsample`-th step (zero on steps after its end; divided by
-    `expert.agent_scale`, or by their own max if None), and b (n, m), their trajectory measures
-    (zero after the end). `ep` holds obs (n, T, d_obs), action (n, T, d_act) and alive (n, T)."""
+def agent_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
+                   expert: ExpertSide) -> Tuple[jax.Array, jax.Array]:
+    """GW's features (n, m, d) of every `subsample`-th step of episodes `ep` (before any time
+    feature; agent_only_dims among them under agent_only_scope "gw"), and (n, m) True on those
+    steps before each episode's end. `ep` holds obs (n, T, d_obs), action (n, T, d_act), alive (n, T)."""
     obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
     feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
     if expert.dim_scale is not None:
         check_feature_scale(cfg, env, expert)
         feats = feats / expert.dim_scale
     check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
-    feats = with_agent_only(feats, ep["obs"], cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
+    if cfg.agent_only_scope == "gw":
+        feats = with_agent_only(feats, ep["obs"], cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
     if expert.travel_weight is not None:
         travel = env.travelled(ep["obs"])[:, :: cfg.subsample, None]
         feats = jnp.concatenate([feats, (expert.travel_weight * travel).astype(feats.dtype)], -1)
-    mask = ep["alive"][:, :: cfg.subsample] > 0
+    return feats, ep["alive"][:, :: cfg.subsample] > 0
+
+
+def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
+               expert: ExpertSide) -> Tuple[jax.Array, jax.Array]:
+    """The agent episodes' half of their GW problems: C_a (n, m, m), the distances between each
+    episode's features on every `subsample`-th step (zero on steps after its end; divided by
+    `expert.agent_scale`, or by their own max if None), and b (n, m), their trajectory measures
+    (zero after the end). `ep` as in `agent_features`."""
+    feats, mask = agent_features(cfg, env, ep, expert)
 
     def distances(x, m):
         spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
         return gw.pairwise_distances(with_time(x, cfg, spread), m, scale=expert.agent_scale)
 
     return jax.vmap(distances)(feats, mask), trajectory_measure(mask, cfg.measure)
+
+
+def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array], expert: ExpertSide,
+                         C_a: jax.Array) -> jax.Array:
+    """(n, m) the start anchor's agent side: each compared step's distance from its episode's first,
+    in the units of C_a (n, m, m) from `agent_side`, zero after the end. C_a's first column, or under
+    agent_only_scope "anchor" the distance on GW's features with the agent_only_dims appended."""
+    if cfg.agent_only_scope == "gw":
+        return C_a[:, :, 0]
+    feats, mask = agent_features(cfg, env, ep, expert)
+
+    def from_start(x, obs, m):
+        spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
+        x = with_time(x, cfg, spread)
+        unit = expert.agent_scale if expert.agent_scale is not None else feature_spread(x, m)
+        x = with_agent_only(x, obs, cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
+        return jnp.where(m, jnp.linalg.norm(x - x[:1], axis=-1), 0.0) / unit
+
+    return jax.vmap(from_start)(feats, ep["obs"], mask)
 
 
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None,
@@ -446,14 +487,15 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), (jax.random.split(k_steps, T), jnp.arange(T)))
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
-    def fused_terms(C_a, b):
+    def fused_terms(ep, C_a, b):
         """name → (n, T_E/k, T/k) weighted linear cost of each fused term the config turns on."""
         terms = {}
         if cfg.time_alignment > 0:
             terms["time_term"] = cfg.time_alignment * jax.vmap(lambda b_i: gw.time_alignment_cost(a, b_i))(b)
         if cfg.start_anchor > 0:
             terms["anchor_term"] = cfg.start_anchor * jax.vmap(
-                lambda C_i, b_i: gw.start_anchor_cost(C_e, C_i, a, b_i))(C_a, b)
+                lambda d_i, b_i: gw.start_anchor_cost(C_e[:, 0], d_i, a, b_i))(
+                    distances_from_start(cfg, env, ep, expert, C_a), b)
         return terms
 
     def pseudo_rewards(ep, C_a, b, L, out):
@@ -475,7 +517,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     def solved_rewards(ep):
         """`gw_rewards`, and each fused term's mean <L, θ> over the episodes (name → ())."""
         C_a, b = agent_side(cfg, env, ep, expert)
-        terms = fused_terms(C_a, b)
+        terms = fused_terms(ep, C_a, b)
         L = sum(terms.values()) if terms else None
         out = solve(C_a, b, L)
         values = {name: jnp.sum(L_t * out.coupling, (1, 2)).mean() for name, L_t in terms.items()}

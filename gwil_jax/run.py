@@ -32,7 +32,7 @@ import numpy as np
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.evaluate import jitted_task, mjx_episode
-from gwil_jax.gwil import FEATURE_SCALES, MEASURES, STEP_REWARDS, GWILConfig, make_gwil
+from gwil_jax.gwil import AGENT_ONLY_SCOPES, FEATURE_SCALES, MEASURES, STEP_REWARDS, GWILConfig, make_gwil
 
 PAIRS = {
     "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
@@ -113,6 +113,9 @@ def parse(argv):
                         "demo, so that GW prices any motion along them (the cartpole's cart x: 0; default: none)")
     p.add_argument("--agent-only-weight", type=float, metavar="W",
                    help="what --agent-only-dims are multiplied by, in their own units (default 1)")
+    p.add_argument("--agent-only-scope", choices=AGENT_ONLY_SCOPES,
+                   help="where --agent-only-dims enter: GW's distances (gw, default; the start anchor's too) or "
+                        "the start anchor's distances from the first step alone (anchor; needs --start-anchor)")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=STEP_REWARDS,
@@ -212,7 +215,7 @@ def config_from(args) -> GWILConfig:
     for flag, field in (("iterations", "num_iterations"), ("num_envs", "num_envs"), ("subsample", "subsample"),
                         ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
                         ("agent_obs_dims", "agent_obs_dims"), ("agent_only_dims", "agent_only_dims"),
-                        ("agent_only_weight", "agent_only_weight"),
+                        ("agent_only_weight", "agent_only_weight"), ("agent_only_scope", "agent_only_scope"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("center_rewards", "center_rewards"),

@@ -521,7 +521,7 @@ def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     T = len(reflected)
     C = gw.pairwise_distances(jnp.asarray(reflected))
     uniform = jnp.full(T, 1.0 / T)
-    L = gw.start_anchor_cost(C, C[::-1, ::-1], uniform, uniform.at[-1].set(0.0))
+    L = gw.start_anchor_cost(C[:, 0], C[::-1, ::-1][:, 0], uniform, uniform.at[-1].set(0.0))
     np.testing.assert_allclose(L[:, :-1], (C[:, :1] - C[-1, ::-1][None, :-1]) ** 2, rtol=1e-6)
     assert float(jnp.abs(L[:, -1]).max()) == 0.0  # a zero-mass step costs nothing
 
@@ -590,6 +590,48 @@ def test_agent_only_dims_price_motion_the_demo_has_no_counterpart_for(demo_path)
         GWILConfig(agent_only_dims=(0,), agent_only_weight=0.0)
     with pytest.raises(ValueError, match=r"agent_only_dims of cartpole_swingup \[5\] must lie in 0..4"):
         make_gwil(dataclasses.replace(cfg, agent_only_dims=(5,)), demo)
+
+
+def test_agent_only_scope_anchor_charges_a_parked_cart_in_the_start_anchor_alone(demo_path):
+    """A cartpole whose pole follows the pendulum demo exactly, its cart still or parked 1.5 m out
+    after the first tenth: under agent_only_scope "anchor" the cart's x enters the start anchor's
+    distances from the first step but not GW's, so both carts have the pole's C_a and GW² 0, the
+    still one costs ~0 in all and the parked one pays in the anchor term alone; under "gw" its
+    GW² pays too. The scope needs agent_only_dims and a start anchor."""
+    from gwil_jax.gwil import agent_side, distances_from_start, expert_side, make_gwil
+
+    demo = demos.load(demo_path)
+    T = len(demo.obs)
+    still = np.stack([np.zeros(T), demo.obs[:, 0], demo.obs[:, 1], np.zeros(T), demo.obs[:, 2]], -1)
+    parked = still.copy()
+    parked[:, 0] = np.minimum(np.arange(T) / (0.1 * T), 1.0) * 1.5
+    ep = {"obs": jnp.asarray(np.stack([still, parked]), jnp.float32), "alive": jnp.ones((2, T)),
+          "action": jnp.zeros((2, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="cartpole_swingup", num_envs=2, episode_length=T,
+                     subsample=4, state_only=True, agent_obs_dims=(1, 2, 4), distance_scale="expert",
+                     feature_scale="demo_std", start_anchor=1.0, agent_only_dims=(0,), agent_only_weight=2.0,
+                     agent_only_scope="anchor", replay_capacity=2 * T)
+    side = expert_side(cfg, demo, envs.make("pendulum_swingup"))
+    C_a, _ = agent_side(cfg, envs.make("cartpole_swingup"), ep, side)
+    from_start = np.asarray(distances_from_start(cfg, envs.make("cartpole_swingup"), ep, side, C_a))
+    np.testing.assert_allclose(C_a[0], C_a[1], atol=1e-6)  # GW sees the pole alone
+    np.testing.assert_allclose(from_start[0], C_a[0, :, 0], atol=1e-6)  # a still cart adds nothing
+    assert from_start[1, -1] > float(C_a[1, -1, 0]) + 0.1  # a parked one stands further from its start
+
+    g = make_gwil(cfg, demo)
+    _, out = jax.jit(g.gw_rewards)(ep)
+    gw2 = np.asarray(out.cost - out.linear_term)
+    assert float(out.cost[0]) < 1e-4 and float(gw2[1]) < 1e-4 and float(out.linear_term[1]) > 1e-3, out
+    _, out_gw = jax.jit(make_gwil(dataclasses.replace(cfg, agent_only_scope="gw"), demo).gw_rewards)(ep)
+    assert float(out_gw.cost[0]) < 1e-4 and float((out_gw.cost - out_gw.linear_term)[1]) > 1e-3, out_gw
+
+    parsed = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "19", "--agent-only-dims",
+                                        "0", "--agent-only-scope", "anchor"]))
+    assert (parsed.agent_only_scope, parsed.agent_only_dims) == ("anchor", (0,))
+    with pytest.raises(ValueError, match="agent_only_scope 'anchor' .* needs agent_only_dims and start_anchor > 0"):
+        dataclasses.replace(cfg, start_anchor=0.0)
+    with pytest.raises(ValueError, match="agent_only_scope must be one of"):
+        dataclasses.replace(cfg, agent_only_scope="both")
 
 
 def test_travel_feature_makes_a_steady_speed_visible(demo_path):
