@@ -82,8 +82,9 @@ class GWILConfig:
     # "anchor", only the start anchor's distance of each step from its episode's first, GW's staying
     # the shared dimensions'. There a cart that stays far out pays for every step it stays, matched
     # to the demo's steps at their own distance from its start, where in GW's distances each move
-    # of the cart distorts them, the swing-up's too (experiments/README.md, "The cart's x in the
-    # anchor alone"). Needs start_anchor > 0.
+    # of the cart distorts them, the swing-up's too. Needs start_anchor > 0. For the cart's x at
+    # weight 2-5 it ranks the cartpole expert first, but trained at 2 and 3 SAC kept the poles down
+    # (experiments/README.md, "The cart's x in the anchor alone").
     agent_only_scope: str = "gw"
     # The distance travelled along x so far (`envs.Task.travelled`, both tasks must be runners)
     # as one more GW feature of both sides, × one weight w: w = travel_feature × the demo's largest
