@@ -378,9 +378,10 @@ def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
 
 def agent_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
                    expert: ExpertSide) -> Tuple[jax.Array, jax.Array]:
-    """GW's features (n, m, d) of every `subsample`-th step of episodes `ep` (before any time
-    feature; agent_only_dims among them under agent_only_scope "gw"), and (n, m) True on those
-    steps before each episode's end. `ep` holds obs (n, T, d_obs), action (n, T, d_act), alive (n, T)."""
+    """GW's points (n, m, d): the features of every `subsample`-th step of episodes `ep` as GW
+    compares them (any time feature appended; agent_only_dims among them under agent_only_scope
+    "gw"), and (n, m) True on those steps before each episode's end. `ep` holds obs (n, T, d_obs),
+    action (n, T, d_act) and alive (n, T)."""
     obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
     feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
     if expert.dim_scale is not None:
@@ -392,7 +393,13 @@ def agent_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     if expert.travel_weight is not None:
         travel = env.travelled(ep["obs"])[:, :: cfg.subsample, None]
         feats = jnp.concatenate([feats, (expert.travel_weight * travel).astype(feats.dtype)], -1)
-    return feats, ep["alive"][:, :: cfg.subsample] > 0
+    mask = ep["alive"][:, :: cfg.subsample] > 0
+
+    def timed(x, m):
+        spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
+        return with_time(x, cfg, spread)
+
+    return jax.vmap(timed)(feats, mask), mask
 
 
 def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
@@ -401,13 +408,9 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     episode's features on every `subsample`-th step (zero on steps after its end; divided by
     `expert.agent_scale`, or by their own max if None), and b (n, m), their trajectory measures
     (zero after the end). `ep` as in `agent_features`."""
-    feats, mask = agent_features(cfg, env, ep, expert)
-
-    def distances(x, m):
-        spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
-        return gw.pairwise_distances(with_time(x, cfg, spread), m, scale=expert.agent_scale)
-
-    return jax.vmap(distances)(feats, mask), trajectory_measure(mask, cfg.measure)
+    points, mask = agent_features(cfg, env, ep, expert)
+    distances = jax.vmap(lambda x, m: gw.pairwise_distances(x, m, scale=expert.agent_scale))(points, mask)
+    return distances, trajectory_measure(mask, cfg.measure)
 
 
 def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array], expert: ExpertSide,
@@ -417,16 +420,14 @@ def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Arra
     agent_only_scope "anchor" the distance on GW's features with the agent_only_dims appended."""
     if cfg.agent_only_scope == "gw":
         return C_a[:, :, 0]
-    feats, mask = agent_features(cfg, env, ep, expert)
+    points, mask = agent_features(cfg, env, ep, expert)
 
     def from_start(x, obs, m):
-        spread = expert.spread if cfg.distance_scale == "expert" else feature_spread(x, m)
-        x = with_time(x, cfg, spread)
-        unit = expert.agent_scale if expert.agent_scale is not None else feature_spread(x, m)
+        unit = expert.agent_scale if expert.agent_scale is not None else feature_spread(x, m)  # C_a's
         x = with_agent_only(x, obs, cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
         return jnp.where(m, jnp.linalg.norm(x - x[:1], axis=-1), 0.0) / unit
 
-    return jax.vmap(from_start)(feats, ep["obs"], mask)
+    return jax.vmap(from_start)(points, ep["obs"], mask)
 
 
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None,
