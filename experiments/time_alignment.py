@@ -29,7 +29,10 @@ features, with no counterpart in the demo, as the main job's flags do: a cart he
 nothing to the agent's distances, one that drifts distorts them. With `--term start
 --agent-only-scope anchor` they enter the anchor's distances from the start alone (the main job's
 `--agent-only-scope anchor`): GW's distances stay the pole's, and a cart parked far out pays in the
-anchor for every step it stays there.
+anchor for every step it stays there. `--agent-only-scope rest` (the main job's) keeps them out of
+both and adds R_ij = (the agent step j's distance from its first step along them)² on the demo's
+rest steps i (those within `--rest-tolerance` of its last one), 0 elsewhere, at weight 1 beside
+GW²: in POT's terms M + α / (1 − α) R, so every α must be below 1.
 
 `--feature-scale demo_std` first divides each feature dimension of both sides by the demo's std
 along it (the main job's `--feature-scale`): the pendulum's angular velocity then no longer drowns
@@ -57,8 +60,9 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import envs  # noqa: E402
 from gw_alignment import AGENT_EXPERT, candidates  # noqa: E402  (beside this script)
 from gwil_jax import cli, demos, gw, run  # noqa: E402
-from gwil_jax.gwil import (FEATURE_SCALES, check_obs_dims, compared_obs, demo_dimension_scale,  # noqa: E402
-                           feature_spread, feature_width, with_agent_only)
+from gwil_jax.gwil import (AGENT_ONLY_SCOPES, FEATURE_SCALES, agent_only_coords, check_obs_dims,  # noqa: E402
+                           compared_obs, demo_at_rest, demo_dimension_scale, feature_spread, feature_width,
+                           with_agent_only)
 
 
 def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str,
@@ -76,14 +80,17 @@ def linear_cost(C_e: np.ndarray, C_a: np.ndarray, term: str,
 
 
 def fused_gw2(C_e: np.ndarray, C_a: np.ndarray, alpha: float, term: str = "time",
-              from_start: Optional[np.ndarray] = None) -> Tuple[float, float]:
+              from_start: Optional[np.ndarray] = None, rest: Optional[np.ndarray] = None) -> Tuple[float, float]:
     """GW² of the fused-GW plan θ between uniform measures on C_e (n, n) and C_a (m, m), with the
-    `linear_cost` M of `term` (and `from_start`) weighted 1 − alpha (alpha = 1: plain GW), and <M, θ>."""
+    `linear_cost` M of `term` (and `from_start`) weighted 1 − alpha (alpha = 1: plain GW), and <M, θ>.
+    `rest` (n, m), where given, is a cost weighted alpha as GW² is (alpha < 1), and joins M."""
     import ot
 
     n, m = len(C_e), len(C_a)
     p, q = ot.unif(n), ot.unif(m)
     M = linear_cost(C_e, C_a, term, from_start)
+    if rest is not None:
+        M = M + alpha / (1.0 - alpha) * rest
     if alpha == 1.0:
         plan = ot.gromov.gromov_wasserstein(C_e, C_a, p, q, "square_loss")
     else:
@@ -110,9 +117,12 @@ def main(argv=None):
                    help="agent observation dimensions appended to its features with no demo counterpart, as the "
                         "main job's --agent-only-dims (the cartpole's cart x: 0)")
     p.add_argument("--agent-only-weight", type=float, default=1.0, help="what --agent-only-dims are multiplied by")
-    p.add_argument("--agent-only-scope", choices=["gw", "anchor"], default="gw",
-                   help="where --agent-only-dims enter: GW's distances (and so the anchor's), or the start "
-                        "anchor's distances from the start alone, as the main job's --agent-only-scope")
+    p.add_argument("--agent-only-scope", choices=AGENT_ONLY_SCOPES, default="gw",
+                   help="where --agent-only-dims enter: GW's distances (and so the anchor's), the start "
+                        "anchor's distances from the start alone, or a term on the demo's rest alone, as the "
+                        "main job's --agent-only-scope")
+    p.add_argument("--rest-tolerance", type=float, default=0.05,
+                   help="under --agent-only-scope rest, the demo's rest: its steps within this of its last one")
     p.add_argument("--term", choices=["time", "start"], default="time",
                    help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
@@ -127,6 +137,8 @@ def main(argv=None):
         p.error(f"--alphas takes comma-separated numbers in (0, 1], got {args.alphas!r}")
     if not all(0 < a <= 1 for a in alphas):
         p.error(f"--alphas must lie in (0, 1], got {alphas}")
+    if args.agent_only_scope == "rest" and not (args.agent_only_dims and max(alphas) < 1):
+        p.error("--agent-only-scope rest needs --agent-only-dims and --alphas below 1 (its term is weighted as GW² is)")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(demos.shipped(expert_env))
     expert, agent = envs.make(expert_env), envs.make(agent_env)
@@ -156,8 +168,13 @@ def main(argv=None):
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
         x_only = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
-        from_start = None
-        if args.agent_only_scope == "anchor":  # GW on x_a; the anchor's distances from the start on x_only
+        from_start = rest = None
+        if args.agent_only_scope == "rest":  # GW on x_a; the offsets along the agent-only dims at the demo's rest
+            unit = demo_max if scale is not None else feature_spread(x_a)
+            only = agent_only_coords(jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
+            offset = np.asarray(jnp.linalg.norm(only - only[0], axis=-1) / unit, np.float64)
+            rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))[:, None] * offset[None] ** 2
+        elif args.agent_only_scope == "anchor":  # GW on x_a; the anchor's distances from the start on x_only
             unit = demo_max if scale is not None else feature_spread(x_a)
             from_start = np.asarray(jnp.linalg.norm(x_only - x_only[0], axis=-1) / unit, np.float64)
         else:
@@ -165,7 +182,7 @@ def main(argv=None):
         C_a = np.asarray(gw.pairwise_distances(x_a, scale=scale), np.float64)
         table[name] = {"true_return": float(ret)}
         for a in alphas:  # GW² of the plan, and the fused objective it minimises
-            gw2, linear = fused_gw2(C_e, C_a, a, args.term, from_start)
+            gw2, linear = fused_gw2(C_e, C_a, a, args.term, from_start, rest)
             table[name][f"alpha={a}"], table[name][f"alpha={a} objective"] = gw2, a * gw2 + (1 - a) * linear
     cols = [f"alpha={a}" for a in alphas]
     best = {c: min(table, key=lambda n: table[n][c]) for c in cols}
@@ -192,7 +209,7 @@ def main(argv=None):
                    "expert_obs_dims": args.expert_obs_dims, "agent_obs_dims": args.agent_obs_dims,
                    "distance_scale": args.distance_scale, "feature_scale": args.feature_scale, "term": args.term,
                    "agent_only_dims": list(args.agent_only_dims), "agent_only_weight": args.agent_only_weight,
-                   "agent_only_scope": args.agent_only_scope,
+                   "agent_only_scope": args.agent_only_scope, "rest_tolerance": args.rest_tolerance,
                    "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 

@@ -152,6 +152,16 @@ def start_anchor_cost(from_start_e: jax.Array, from_start_a: jax.Array, a: jax.A
     return jnp.where(valid, (from_start_e[:, None] - from_start_a[None, :]) ** 2, 0.0)
 
 
+def rest_offset_cost(at_rest_e: jax.Array, offset_a: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """(n, m) cost of matching expert step i with agent step j: offset_a[j]² where the demo is at
+    rest on step i (`at_rest_e` (n,) bool), else 0. offset_a (m,) is how far each agent step has
+    moved along coordinates the demo lacks; a (n,), b (m,) the masses, zero-mass steps get 0. As
+    `solve`'s `linear_cost` it charges an agent for standing off its start while matched to the
+    demo's rest, and leaves every move it makes while matched to the demo's motion free."""
+    valid = (a > 0)[:, None] & (b > 0)[None, :] & at_rest_e[:, None]
+    return jnp.where(valid, jnp.broadcast_to(offset_a[None, :] ** 2, valid.shape), 0.0)
+
+
 def _cost_given(C_e, C_a, T, CTC):
     """GW² of T given its product C_e T C_a, at T's own marginals."""
     return jnp.sum((_const_term(C_e, C_a, T.sum(1), T.sum(0)) - 2.0 * CTC) * T)

@@ -35,7 +35,7 @@ from gwil_jax.train import require_positive, sac_updates
 MEASURES = ("uniform", "ramp", "mixed")
 STEP_REWARDS = ("distortion", "share", "episode")
 FEATURE_SCALES = ("none", "demo_std")
-AGENT_ONLY_SCOPES = ("gw", "anchor")
+AGENT_ONLY_SCOPES = ("gw", "anchor", "rest")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
@@ -84,8 +84,14 @@ class GWILConfig:
     # to the demo's steps at their own distance from its start, where in GW's distances each move
     # of the cart distorts them, the swing-up's too. Needs start_anchor > 0. For the cart's x at
     # weight 2-5 it ranks the cartpole expert first, but trained at 2 and 3 SAC kept the poles down
-    # (experiments/README.md, "The cart's x in the anchor alone").
+    # (experiments/README.md, "The cart's x in the anchor alone"). "rest", only a fused term that
+    # charges each agent step its distance from its episode's first step along them, squared, for
+    # its mass matched to the demo's rest (`gw.rest_offset_cost`; in C_a's units): a cart parked
+    # out while the pole stands up pays, the swing-up's cart moves do not.
     agent_only_scope: str = "gw"
+    # The demo's rest under agent_only_scope "rest": its compared steps within this distance of its
+    # last one, in C_e's units (max 1). The pendulum demo's: its last 161 of 250, from step 356.
+    rest_tolerance: float = 0.05
     # The distance travelled along x so far (`envs.Task.travelled`, both tasks must be runners)
     # as one more GW feature of both sides, × one weight w: w = travel_feature × the demo's largest
     # feature distance / the range of its travel, so at 1 the demo's travel spans as much as its
@@ -208,6 +214,11 @@ class GWILConfig:
         if self.agent_only_scope == "anchor" and not (self.agent_only_dims and self.start_anchor > 0):
             raise ValueError("agent_only_scope 'anchor' puts agent_only_dims into the start anchor alone: it needs "
                              "agent_only_dims and start_anchor > 0")
+        if self.agent_only_scope == "rest" and not self.agent_only_dims:
+            raise ValueError("agent_only_scope 'rest' charges agent_only_dims' offsets at the demo's rest: it needs "
+                             "agent_only_dims")
+        if not 0 < self.rest_tolerance <= 1:
+            raise ValueError(f"rest_tolerance must lie in (0, 1] (C_e's units), got {self.rest_tolerance!r}")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
@@ -304,13 +315,18 @@ def with_time(x: jax.Array, cfg: GWILConfig, spread: jax.Array) -> jax.Array:
     return jnp.concatenate([x, (cfg.time_feature * spread * t)[:, None].astype(x.dtype)], -1)
 
 
+def agent_only_coords(obs: jax.Array, dims: Tuple[int, ...], weight: float, subsample: int) -> jax.Array:
+    """(..., m, len(dims)): `weight` × obs's (..., T, d_obs) dimensions `dims` (`agent_only_dims`)
+    on every `subsample`-th step."""
+    return weight * obs[..., ::subsample, :][..., np.asarray(dims, dtype=int)]
+
+
 def with_agent_only(x: jax.Array, obs: jax.Array, dims: Tuple[int, ...], weight: float, subsample: int) -> jax.Array:
-    """Features x (..., m, d) of every `subsample`-th step of obs (..., T, d_obs) with `weight` ×
-    obs's dimensions `dims` on those steps appended (`agent_only_dims`): (..., m, d + len(dims));
-    x itself if dims is ()."""
+    """Features x (..., m, d) of every `subsample`-th step of obs (..., T, d_obs) with
+    `agent_only_coords` appended: (..., m, d + len(dims)); x itself if dims is ()."""
     if not dims:
         return x
-    return jnp.concatenate([x, weight * obs[..., ::subsample, :][..., np.asarray(dims)]], -1)
+    return jnp.concatenate([x, agent_only_coords(obs, dims, weight, subsample)], -1)
 
 
 class ExpertSide(NamedTuple):
@@ -413,21 +429,34 @@ def agent_side(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     return distances, trajectory_measure(mask, cfg.measure)
 
 
+def agent_only_offsets(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array], expert: ExpertSide) -> jax.Array:
+    """(n, m) each compared step's distance from its episode's first along `agent_only_coords`, in
+    the units of C_a from `agent_side` (the demo's spread, or the max of GW's own points), zero
+    after the end."""
+    points, mask = agent_features(cfg, env, ep, expert)
+
+    def offsets(x, obs, m):
+        unit = expert.agent_scale if expert.agent_scale is not None else feature_spread(x, m)  # C_a's
+        only = agent_only_coords(obs, cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
+        return jnp.where(m, jnp.linalg.norm(only - only[:1], axis=-1), 0.0) / unit
+
+    return jax.vmap(offsets)(points, ep["obs"], mask)
+
+
 def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array], expert: ExpertSide,
                          C_a: jax.Array) -> jax.Array:
     """(n, m) the start anchor's agent side: each compared step's distance from its episode's first,
-    in the units of C_a (n, m, m) from `agent_side`, zero after the end. C_a's first column, or under
-    agent_only_scope "anchor" the distance on GW's features with the agent_only_dims appended."""
-    if cfg.agent_only_scope == "gw":
+    in the units of C_a (n, m, m) from `agent_side`, zero after the end: C_a's first column, under
+    agent_only_scope "anchor" with `agent_only_offsets` added in quadrature (GW's points and the
+    agent-only coordinates as one vector)."""
+    if cfg.agent_only_scope != "anchor":
         return C_a[:, :, 0]
-    points, mask = agent_features(cfg, env, ep, expert)
+    return jnp.hypot(C_a[:, :, 0], agent_only_offsets(cfg, env, ep, expert))
 
-    def from_start(x, obs, m):
-        unit = expert.agent_scale if expert.agent_scale is not None else feature_spread(x, m)  # C_a's
-        x = with_agent_only(x, obs, cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
-        return jnp.where(m, jnp.linalg.norm(x - x[:1], axis=-1), 0.0) / unit
 
-    return jax.vmap(from_start)(points, ep["obs"], mask)
+def demo_at_rest(C_e: jax.Array, tolerance: float) -> jax.Array:
+    """(n,) True on the demo's compared steps within `tolerance` of its last one (C_e (n, n))."""
+    return C_e[:, -1] <= tolerance
 
 
 def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = None,
@@ -498,6 +527,10 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             terms["anchor_term"] = cfg.start_anchor * jax.vmap(
                 lambda d_i, b_i: gw.start_anchor_cost(C_e[:, 0], d_i, a, b_i))(
                     distances_from_start(cfg, env, ep, expert, C_a), b)
+        if cfg.agent_only_scope == "rest":
+            at_rest = demo_at_rest(C_e, cfg.rest_tolerance)
+            terms["rest_term"] = jax.vmap(lambda o_i, b_i: gw.rest_offset_cost(at_rest, o_i, a, b_i))(
+                agent_only_offsets(cfg, env, ep, expert), b)
         return terms
 
     def pseudo_rewards(ep, C_a, b, L, out):

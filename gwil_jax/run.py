@@ -114,8 +114,13 @@ def parse(argv):
     p.add_argument("--agent-only-weight", type=float, metavar="W",
                    help="what --agent-only-dims are multiplied by, in their own units (default 1)")
     p.add_argument("--agent-only-scope", choices=AGENT_ONLY_SCOPES,
-                   help="where --agent-only-dims enter: GW's distances (gw, default; the start anchor's too) or "
-                        "the start anchor's distances from the first step alone (anchor; needs --start-anchor)")
+                   help="where --agent-only-dims enter: GW's distances (gw, default; the start anchor's too), "
+                        "the start anchor's distances from the first step alone (anchor; needs --start-anchor), "
+                        "or a term charging their distance from the first step on steps matched to the demo's "
+                        "rest alone (rest)")
+    p.add_argument("--rest-tolerance", type=float, metavar="D",
+                   help="under --agent-only-scope rest, the demo's rest: its steps within D of its last one, in "
+                        "its distance matrix's units (max 1; default 0.05)")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=STEP_REWARDS,
@@ -216,6 +221,7 @@ def config_from(args) -> GWILConfig:
                         ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
                         ("agent_obs_dims", "agent_obs_dims"), ("agent_only_dims", "agent_only_dims"),
                         ("agent_only_weight", "agent_only_weight"), ("agent_only_scope", "agent_only_scope"),
+                        ("rest_tolerance", "rest_tolerance"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("center_rewards", "center_rewards"),
@@ -330,7 +336,7 @@ def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
     return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/anchor_term",
-                           "eval/speed"))
+                           "eval/rest_term", "eval/speed"))
 
 
 def seed_fields(metrics: dict, per_seed: tuple) -> dict:

@@ -634,6 +634,65 @@ def test_agent_only_scope_anchor_charges_a_parked_cart_in_the_start_anchor_alone
         dataclasses.replace(cfg, agent_only_scope="both")
 
 
+def test_agent_only_scope_rest_charges_a_cart_parked_at_the_demos_rest_and_not_one_that_moved_before():
+    """A pendulum demo that swings up over 40 steps and rests upright for 40, and a cartpole whose
+    pole follows it exactly, its cart still, parked 1.5 m out from step 8, or out to 1.5 m and back
+    by step 36, before the demo's rest: under agent_only_scope "rest" GW sees the pole alone (GW²
+    0 for all three), and the rest term charges the parked cart, its offset squared on the demo's
+    rest steps, and neither of the others; the start anchor's distances under "anchor" charge the
+    cart that moved and came back. The scope needs agent_only_dims; rest_tolerance lies in (0, 1]."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import (agent_only_offsets, agent_side, demo_at_rest, distances_from_start, expert_side,
+                               make_gwil)
+
+    T, dt = 80, 0.02
+    steps = np.arange(T)
+    rise = np.clip(steps / 40, 0.0, 1.0)
+    angle = np.pi * (1.0 - rise * rise * (3.0 - 2.0 * rise))  # hanging (π) to upright (0), then still
+    demo = demos.Demo(np.stack([np.cos(angle), np.sin(angle), np.gradient(angle, dt)], 1),
+                      np.zeros((T, 1)), np.zeros(T), {"env": "pendulum_swingup"})
+    still = np.stack([np.zeros(T), demo.obs[:, 0], demo.obs[:, 1], np.zeros(T), demo.obs[:, 2]], -1)
+    parked, back = still.copy(), still.copy()
+    parked[:, 0] = np.minimum(steps / 8, 1.0) * 1.5
+    back[:, 0] = 1.5 * np.sin(np.pi * np.minimum(steps / 36, 1.0))
+    ep = {"obs": jnp.asarray(np.stack([still, parked, back]), jnp.float32), "alive": jnp.ones((3, T)),
+          "action": jnp.zeros((3, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="cartpole_swingup", num_envs=3, episode_length=T,
+                     subsample=2, state_only=True, agent_obs_dims=(1, 2, 4), distance_scale="expert",
+                     feature_scale="demo_std", agent_only_dims=(0,), agent_only_weight=2.0,
+                     agent_only_scope="rest", replay_capacity=3 * T)
+    cartpole = envs.make("cartpole_swingup")
+    side = expert_side(cfg, demo, envs.make("pendulum_swingup"))
+    at_rest = np.asarray(demo_at_rest(side.C_e, cfg.rest_tolerance))
+    first_rest = int(np.argmax(at_rest))
+    assert at_rest[first_rest:].all() and 36 < first_rest * cfg.subsample <= 40, at_rest  # the upright rest
+    C_a, b = agent_side(cfg, cartpole, ep, side)
+    np.testing.assert_allclose(C_a[0], C_a[1], atol=1e-6)  # GW sees the pole alone
+    np.testing.assert_allclose(C_a[0], C_a[2], atol=1e-6)
+    offsets = np.asarray(agent_only_offsets(cfg, cartpole, ep, side))
+    np.testing.assert_allclose(offsets[1, -1], 2.0 * 1.5 / float(side.agent_scale), rtol=1e-5)  # weight × m / unit
+    L = np.asarray(gw.rest_offset_cost(jnp.asarray(at_rest), jnp.asarray(offsets[1]), side.a, b[1]))
+    np.testing.assert_allclose(L, at_rest[:, None] * offsets[1][None] ** 2, rtol=1e-6)
+
+    _, out = jax.jit(make_gwil(cfg, demo).gw_rewards)(ep)
+    gw2, rest_term = np.asarray(out.cost - out.linear_term), np.asarray(out.linear_term)
+    assert gw2.max() < 1e-4, gw2
+    on_diagonal = at_rest.mean() * offsets[1, -1] ** 2  # the parked cart's rest term on the identity plan
+    assert rest_term[0] < 1e-6 and rest_term[2] < 1e-6 and 0.5 * on_diagonal < rest_term[1] < 1.01 * on_diagonal, (
+        rest_term, on_diagonal)
+    anchored = dataclasses.replace(cfg, agent_only_scope="anchor", start_anchor=1.0)
+    from_start = np.asarray(distances_from_start(anchored, cartpole, ep, side, C_a))
+    assert (from_start[2] - np.asarray(C_a[2, :, 0])).max() > 0.1  # the anchor charges the moves before the rest
+
+    parsed = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--agent-only-dims", "0",
+                                        "--agent-only-scope", "rest", "--rest-tolerance", "0.1"]))
+    assert (parsed.agent_only_scope, parsed.rest_tolerance) == ("rest", 0.1)
+    with pytest.raises(ValueError, match="agent_only_scope 'rest' .* needs agent_only_dims"):
+        dataclasses.replace(cfg, agent_only_dims=())
+    with pytest.raises(ValueError, match=r"rest_tolerance must lie in \(0, 1\]"):
+        dataclasses.replace(cfg, rest_tolerance=0.0)
+
+
 def test_travel_feature_makes_a_steady_speed_visible(demo_path):
     """The walker expert's demo and the same demo 1 m/s faster throughout have the same GW
     distances (a constant added to a feature of every step), and different ones once the distance
