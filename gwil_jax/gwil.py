@@ -87,7 +87,10 @@ class GWILConfig:
     # (experiments/README.md, "The cart's x in the anchor alone"). "rest", only a fused term that
     # charges each agent step its distance from its episode's first step along them, squared, for
     # its mass matched to the demo's rest (`gw.rest_offset_cost`; in C_a's units): a cart parked
-    # out while the pole stands up pays, the swing-up's cart moves do not.
+    # out while the pole stands up pays, the swing-up's cart moves do not. For the cart's x at 5 it
+    # ranks the cartpole expert first; trained at 2 on one H200 four of five poles got up with their
+    # carts 0.28-0.85 m out (median 505 at the end, 610 at best; experiments/README.md, "The cart's
+    # x at the demo's rest alone").
     agent_only_scope: str = "gw"
     # The demo's rest under agent_only_scope "rest": its compared steps within this distance of its
     # last one, in C_e's units (max 1). The pendulum demo's: its last 161 of 250, from step 356.
