@@ -5,10 +5,10 @@ policies a run passes through. For each metrics log of the main job, every evalu
 untrained one gives, per seed, the deterministic policy's true return (`eval/true_return_per_seed`,
 never used for training), its GW² to the demo (`eval/gw2_per_seed`) and its objective: the GW² plus
 the weighted fused terms the run was trained with (`eval/time_term_per_seed`,
-`eval/anchor_term_per_seed`, `eval/rest_term_per_seed`). Spearman's rank correlation of each with
-the true return over all (evaluation, seed) points says whether a lower value went with a higher
-return (ρ < 0) as the run went on. Beside it: the median over seeds of the true return at its best
-evaluation after the untrained one and at the last.
+`eval/anchor_term_per_seed`, `eval/rest_term_per_seed`, `eval/pose_term_per_seed`). Spearman's rank
+correlation of each with the true return over all (evaluation, seed) points says whether a lower
+value went with a higher return (ρ < 0) as the run went on. Beside it: the median over seeds of the
+true return at its best evaluation after the untrained one and at the last.
 
     python experiments/objective_tracking.py          # the pole-only pendulum_cartpole logs shipped
     python experiments/objective_tracking.py runs/pc/metrics.jsonl
@@ -31,7 +31,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from experiments.loop import read_logs, write_result  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FUSED_TERMS = ("eval/time_term", "eval/anchor_term", "eval/rest_term")
+FUSED_TERMS = ("eval/time_term", "eval/anchor_term", "eval/rest_term", "eval/pose_term")
 
 
 def tracking(rows: list) -> dict:

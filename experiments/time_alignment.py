@@ -32,7 +32,10 @@ nothing to the agent's distances, one that drifts distorts them. With `--term st
 anchor for every step it stays there. `--agent-only-scope rest` (the main job's) keeps them out of
 both and adds R_ij = (the agent step j's distance from its first step along them)² on the demo's
 rest steps i (those within `--rest-tolerance` of its last one), 0 elsewhere, at weight 1 beside
-GW²: in POT's terms M + α / (1 − α) R, so every α must be below 1.
+GW²: in POT's terms M + α / (1 − α) R, so every α must be below 1. `--rest-pose F` (the main
+job's) adds F |x_e(i) − x_a(j)|² / (the demo's largest feature distance)² on the demo's rest steps
+to R: the pose the demo rests in, which GW cannot tell from a mirror image (`--feature-scale
+demo_std` only, where the features correspond one to one).
 
 `--feature-scale demo_std` first divides each feature dimension of both sides by the demo's std
 along it (the main job's `--feature-scale`): the pendulum's angular velocity then no longer drowns
@@ -123,6 +126,8 @@ def main(argv=None):
                         "main job's --agent-only-scope")
     p.add_argument("--rest-tolerance", type=float, default=0.05,
                    help="under --agent-only-scope rest, the demo's rest: its steps within this of its last one")
+    p.add_argument("--rest-pose", type=float, default=0.0,
+                   help="weight of the main job's --rest-pose term (needs --feature-scale demo_std, --alphas below 1)")
     p.add_argument("--term", choices=["time", "start"], default="time",
                    help="the linear cost: time alignment, or each step's distance from its start compared")
     p.add_argument("--seed", type=int, default=0)
@@ -139,6 +144,8 @@ def main(argv=None):
         p.error(f"--alphas must lie in (0, 1], got {alphas}")
     if args.agent_only_scope == "rest" and not (args.agent_only_dims and max(alphas) < 1):
         p.error("--agent-only-scope rest needs --agent-only-dims and --alphas below 1 (its term is weighted as GW² is)")
+    if args.rest_pose and not (args.rest_pose > 0 and args.feature_scale == "demo_std" and max(alphas) < 1):
+        p.error("--rest-pose takes a weight > 0 and needs --feature-scale demo_std and --alphas below 1")
     expert_env, agent_env = run.PAIRS[args.pair]
     demo = demos.load(demos.shipped(expert_env))
     expert, agent = envs.make(expert_env), envs.make(agent_env)
@@ -169,11 +176,16 @@ def main(argv=None):
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
         x_only = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
         from_start = rest = None
+        at_rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))
+        if args.rest_pose:  # the shared features' squared distance from the demo's rest steps they are matched to
+            rest = args.rest_pose * at_rest[:, None] * np.asarray(
+                gw.feature_cost(jnp.asarray(x_e) / demo_max, x_a / demo_max, jnp.ones(len(x_e)), jnp.ones(len(x_a))),
+                np.float64)
         if args.agent_only_scope == "rest":  # GW on x_a; the offsets along the agent-only dims at the demo's rest
             unit = demo_max if scale is not None else feature_spread(x_a)
             only = agent_only_coords(jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
             offset = np.asarray(jnp.linalg.norm(only - only[0], axis=-1) / unit, np.float64)
-            rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))[:, None] * offset[None] ** 2
+            rest = at_rest[:, None] * offset[None] ** 2 + (0.0 if rest is None else rest)
         elif args.agent_only_scope == "anchor":  # GW on x_a; the anchor's distances from the start on x_only
             unit = demo_max if scale is not None else feature_spread(x_a)
             from_start = np.asarray(jnp.linalg.norm(x_only - x_only[0], axis=-1) / unit, np.float64)
@@ -210,6 +222,7 @@ def main(argv=None):
                    "distance_scale": args.distance_scale, "feature_scale": args.feature_scale, "term": args.term,
                    "agent_only_dims": list(args.agent_only_dims), "agent_only_weight": args.agent_only_weight,
                    "agent_only_scope": args.agent_only_scope, "rest_tolerance": args.rest_tolerance,
+                   "rest_pose": args.rest_pose,
                    "alphas": alphas, "table": table,
                    "runner_up_over_expert": margins}, f, indent=1)
 

@@ -162,6 +162,17 @@ def rest_offset_cost(at_rest_e: jax.Array, offset_a: jax.Array, a: jax.Array, b:
     return jnp.where(valid, jnp.broadcast_to(offset_a[None, :] ** 2, valid.shape), 0.0)
 
 
+def feature_cost(x_e: jax.Array, x_a: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """(n, m) squared Euclidean distance |x_e[i] - x_a[j]|² between the features x_e (n, d) and
+    x_a (m, d) of two trajectories whose dimensions correspond one to one, with masses a (n,) and
+    b (m,); zero-mass steps get 0. As `solve`'s `linear_cost` it is fused GW's feature term (Vayer
+    et al. 2019): it charges what GW's distances cannot see, where a step lies, not only how far
+    it lies from the others."""
+    valid = (a > 0)[:, None] & (b > 0)[None, :]
+    sq = jnp.sum((x_e[:, None, :] - x_a[None, :, :]) ** 2, axis=-1)
+    return jnp.where(valid, sq, 0.0)
+
+
 def _cost_given(C_e, C_a, T, CTC):
     """GW² of T given its product C_e T C_a, at T's own marginals."""
     return jnp.sum((_const_term(C_e, C_a, T.sum(1), T.sum(0)) - 2.0 * CTC) * T)

@@ -92,9 +92,19 @@ class GWILConfig:
     # carts 0.28-0.85 m out (median 505 at the end, 610 at best; experiments/README.md, "The cart's
     # x at the demo's rest alone").
     agent_only_scope: str = "gw"
-    # The demo's rest under agent_only_scope "rest": its compared steps within this distance of its
-    # last one, in C_e's units (max 1). The pendulum demo's: its last 161 of 250, from step 356.
+    # The demo's rest under agent_only_scope "rest" and rest_pose: its compared steps within this
+    # distance of its last one, in C_e's units (max 1). The pendulum demo's: its last 161 of 250,
+    # from step 356.
     rest_tolerance: float = 0.05
+    # Weight w of a fused term that charges each agent step, for its mass matched to a step of the
+    # demo's rest, its squared distance from that step in the shared features (in the demo's std
+    # units, over the demo's largest feature distance): the pose the demo rests in, which GW cannot
+    # tell from its mirror images (a hanging pole for an upright one), and which a swing-up that
+    # gets up late or falls leaves for part of the demo's rest. Needs feature_scale "demo_std",
+    # under which the two sides' features correspond one to one. At 10 (with the cart's x under
+    # agent_only_scope "rest" at 2) it ranks the cartpole expert first of every trained policy
+    # (experiments/README.md, "The pole's pose at the demo's rest"). 0: off (the paper's).
+    rest_pose: float = 0.0
     # The distance travelled along x so far (`envs.Task.travelled`, both tasks must be runners)
     # as one more GW feature of both sides, × one weight w: w = travel_feature × the demo's largest
     # feature distance / the range of its travel, so at 1 the demo's travel spans as much as its
@@ -222,6 +232,8 @@ class GWILConfig:
                              "agent_only_dims")
         if not 0 < self.rest_tolerance <= 1:
             raise ValueError(f"rest_tolerance must lie in (0, 1] (C_e's units), got {self.rest_tolerance!r}")
+        if self.rest_pose > 0 and self.feature_scale != "demo_std":
+            raise ValueError("rest_pose compares the two sides' features one by one: it needs feature_scale 'demo_std'")
         require_positive(self, ("num_envs", "episode_length", "subsample", "updates_per_iteration",
                                 "num_iterations", "replay_capacity", "num_eval_envs", "gw_coarsen", "gw_starts",
                                 "solver_iters", "sinkhorn_iters"))
@@ -232,7 +244,7 @@ class GWILConfig:
         if -(-compared // self.gw_coarsen) < 2:
             raise ValueError(f"gw_coarsen {self.gw_coarsen} leaves one coarse step of the {compared} compared "
                              "in each episode: GW needs at least 2")
-        for name in ("time_feature", "time_alignment", "start_anchor", "travel_feature"):
+        for name in ("time_feature", "time_alignment", "start_anchor", "travel_feature", "rest_pose"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
         if not math.isfinite(self.external_reward_weight):
@@ -341,6 +353,7 @@ class ExpertSide(NamedTuple):
     spread: jax.Array  # () the demo's largest feature distance (travel included, before any time feature)
     dim_scale: Optional[jax.Array]  # (d_E,) what each feature dimension is divided by; None: raw
     travel_weight: Optional[jax.Array]  # () what the metres travelled are multiplied by; None: off
+    features: jax.Array  # (T_E / subsample, d_E) the demo's features in GW's units, before travel and time
 
 
 def demo_dimension_scale(x_e: np.ndarray) -> np.ndarray:
@@ -383,6 +396,7 @@ def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
     x_e = jnp.asarray(x_e)
     if dim_scale is not None:
         x_e = x_e / dim_scale
+    features = x_e
     travel_weight = None
     if cfg.travel_feature > 0:
         travel = expert.travelled(demo.obs)[:: cfg.subsample]
@@ -392,7 +406,19 @@ def expert_side(cfg: GWILConfig, demo: Demo, expert: envs.Task) -> ExpertSide:
     x_e = with_time(x_e, cfg, spread)
     agent_scale = feature_spread(x_e) if cfg.distance_scale == "expert" else None
     return ExpertSide(gw.pairwise_distances(x_e), trajectory_measure(jnp.ones(x_e.shape[0], bool), cfg.measure),
-                      agent_scale, spread, dim_scale, travel_weight)
+                      agent_scale, spread, dim_scale, travel_weight, features)
+
+
+def shared_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array], expert: ExpertSide) -> jax.Array:
+    """(n, m, d) the features of every `subsample`-th step of episodes `ep` that have a counterpart
+    in the demo's (`ExpertSide.features`): observation dimensions agent_obs_dims and the action
+    (unless state_only), divided by the demo's std along each under feature_scale "demo_std"."""
+    obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
+    feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
+    if expert.dim_scale is not None:
+        check_feature_scale(cfg, env, expert)
+        feats = feats / expert.dim_scale
+    return feats
 
 
 def agent_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
@@ -401,11 +427,7 @@ def agent_features(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Array],
     compares them (any time feature appended; agent_only_dims among them under agent_only_scope
     "gw"), and (n, m) True on those steps before each episode's end. `ep` holds obs (n, T, d_obs),
     action (n, T, d_act) and alive (n, T)."""
-    obs = compared_obs(ep["obs"], cfg.agent_obs_dims, env, f"agent_obs_dims of {cfg.agent_env}")
-    feats = env.features(obs, ep["action"], cfg.state_only)[:, :: cfg.subsample]
-    if expert.dim_scale is not None:
-        check_feature_scale(cfg, env, expert)
-        feats = feats / expert.dim_scale
+    feats = shared_features(cfg, env, ep, expert)
     check_obs_dims(cfg.agent_only_dims or None, env, f"agent_only_dims of {cfg.agent_env}")
     if cfg.agent_only_scope == "gw":
         feats = with_agent_only(feats, ep["obs"], cfg.agent_only_dims, cfg.agent_only_weight, cfg.subsample)
@@ -534,6 +556,11 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             at_rest = demo_at_rest(C_e, cfg.rest_tolerance)
             terms["rest_term"] = jax.vmap(lambda o_i, b_i: gw.rest_offset_cost(at_rest, o_i, a, b_i))(
                 agent_only_offsets(cfg, env, ep, expert), b)
+        if cfg.rest_pose > 0:
+            at_rest = demo_at_rest(C_e, cfg.rest_tolerance)
+            x_e, x_a = expert.features / expert.spread, shared_features(cfg, env, ep, expert) / expert.spread
+            terms["pose_term"] = cfg.rest_pose * at_rest[None, :, None] * jax.vmap(
+                lambda x_i, b_i: gw.feature_cost(x_e, x_i, a, b_i))(x_a, b)
         return terms
 
     def pseudo_rewards(ep, C_a, b, L, out):

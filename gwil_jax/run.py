@@ -119,8 +119,11 @@ def parse(argv):
                         "or a term charging their distance from the first step on steps matched to the demo's "
                         "rest alone (rest)")
     p.add_argument("--rest-tolerance", type=float, metavar="D",
-                   help="under --agent-only-scope rest, the demo's rest: its steps within D of its last one, in "
-                        "its distance matrix's units (max 1; default 0.05)")
+                   help="under --agent-only-scope rest and --rest-pose, the demo's rest: its steps within D of its "
+                        "last one, in its distance matrix's units (max 1; default 0.05)")
+    p.add_argument("--rest-pose", type=float, metavar="W",
+                   help="weight of a fused term charging each agent step matched to the demo's rest its squared "
+                        "distance from it in the shared features (needs --feature-scale demo_std; default 0: off)")
     p.add_argument("--state-only", action=argparse.BooleanOptionalAction,
                    help="compare states only (default: state-action, except where the pair's settings say)")
     p.add_argument("--step-reward", choices=STEP_REWARDS,
@@ -221,7 +224,7 @@ def config_from(args) -> GWILConfig:
                         ("state_only", "state_only"), ("expert_obs_dims", "expert_obs_dims"),
                         ("agent_obs_dims", "agent_obs_dims"), ("agent_only_dims", "agent_only_dims"),
                         ("agent_only_weight", "agent_only_weight"), ("agent_only_scope", "agent_only_scope"),
-                        ("rest_tolerance", "rest_tolerance"),
+                        ("rest_tolerance", "rest_tolerance"), ("rest_pose", "rest_pose"),
                         ("episode_length", "episode_length"), ("updates_per_iteration", "updates_per_iteration"),
                         ("solver", "solver"), ("step_reward", "step_reward"), ("normalize", "normalize"),
                         ("center_rewards", "center_rewards"),
@@ -336,7 +339,8 @@ def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
     return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/anchor_term",
-                           "eval/rest_term", "eval/speed"))
+                           "eval/rest_term", "eval/pose_term",
+                           "eval/speed"))
 
 
 def seed_fields(metrics: dict, per_seed: tuple) -> dict:

@@ -693,6 +693,52 @@ def test_agent_only_scope_rest_charges_a_cart_parked_at_the_demos_rest_and_not_o
         dataclasses.replace(cfg, rest_tolerance=0.0)
 
 
+def test_rest_pose_charges_the_mirror_image_that_gw_cannot_see():
+    """The swing-up-then-rest demo of the test above, a cartpole whose pole copies it and one whose
+    pole copies its mirror image (cos θ negated: hanging where the demo stands up). Every distance
+    of the two is the same, so GW² is 0 for both; with rest_pose the mirror pays for resting where
+    the demo does not (its squared distance from the demo's rest in the demo's std units over its
+    spread), the copy nothing. rest_pose needs feature_scale "demo_std"."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import demo_at_rest, expert_side, make_gwil, shared_features
+
+    T, dt = 80, 0.02
+    rise = np.clip(np.arange(T) / 40, 0.0, 1.0)
+    angle = np.pi * (1.0 - rise * rise * (3.0 - 2.0 * rise))
+    demo = demos.Demo(np.stack([np.cos(angle), np.sin(angle), np.gradient(angle, dt)], 1),
+                      np.zeros((T, 1)), np.zeros(T), {"env": "pendulum_swingup"})
+    copy = np.stack([np.zeros(T), demo.obs[:, 0], demo.obs[:, 1], np.zeros(T), demo.obs[:, 2]], -1)
+    mirror = copy.copy()
+    mirror[:, 1] *= -1.0
+    ep = {"obs": jnp.asarray(np.stack([copy, mirror]), jnp.float32), "alive": jnp.ones((2, T)),
+          "action": jnp.zeros((2, T, 1))}
+    cfg = GWILConfig(expert_env="pendulum_swingup", agent_env="cartpole_swingup", num_envs=2, episode_length=T,
+                     subsample=2, state_only=True, agent_obs_dims=(1, 2, 4), distance_scale="expert",
+                     feature_scale="demo_std", replay_capacity=2 * T)
+    _, plain = jax.jit(make_gwil(cfg, demo).gw_rewards)(ep)
+    assert float(plain.cost.max()) < 1e-4, plain.cost  # GW cannot tell the mirror from the copy
+
+    posed = dataclasses.replace(cfg, rest_pose=1.0)
+    _, out = jax.jit(make_gwil(posed, demo).gw_rewards)(ep)
+    pose = np.asarray(out.linear_term)
+    side = expert_side(posed, demo, envs.make("pendulum_swingup"))
+    at_rest = np.asarray(demo_at_rest(side.C_e, posed.rest_tolerance))
+    x_a = np.asarray(shared_features(posed, envs.make("cartpole_swingup"), ep, side))
+    upright_gap = ((np.asarray(side.features)[at_rest] - x_a[1][at_rest]) ** 2).sum(-1).mean()  # mirror vs demo
+    on_diagonal = at_rest.mean() * upright_gap / float(side.spread) ** 2
+    assert pose[0] < 1e-6 and float(out.cost[0]) < 1e-4, out
+    assert float(out.cost[1]) > 0.5 * on_diagonal > 1e-2, (out.cost, on_diagonal)  # paid in GW² or in the term
+    L = np.asarray(gw.feature_cost(side.features, jnp.asarray(x_a[1]), side.a, side.a))
+    np.testing.assert_allclose(np.diag(L)[at_rest].mean(), upright_gap, rtol=1e-5)
+
+    assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--feature-scale", "demo_std",
+                                      "--rest-pose", "3"])).rest_pose == 3.0
+    with pytest.raises(ValueError, match="rest_pose compares the two sides' features one by one"):
+        dataclasses.replace(cfg, rest_pose=1.0, feature_scale="none")
+    with pytest.raises(ValueError, match="rest_pose must be finite and >= 0"):
+        dataclasses.replace(cfg, rest_pose=-1.0)
+
+
 def test_travel_feature_makes_a_steady_speed_visible(demo_path):
     """The walker expert's demo and the same demo 1 m/s faster throughout have the same GW
     distances (a constant added to a feature of every step), and different ones once the distance
