@@ -29,9 +29,10 @@ from scipy import stats
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from experiments.loop import read_logs, write_result  # noqa: E402
+from gwil_jax import gwil  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-FUSED_TERMS = ("eval/time_term", "eval/anchor_term", "eval/rest_term", "eval/pose_term")
+FUSED_TERMS = tuple(f"eval/{t}" for t in gwil.FUSED_TERMS)
 
 
 def tracking(rows: list) -> dict:

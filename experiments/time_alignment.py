@@ -171,23 +171,22 @@ def main(argv=None):
     C_e = np.asarray(gw.pairwise_distances(x_e), np.float64)
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
     scale = demo_max if args.distance_scale == "expert" else None
+    at_rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))  # the demo's rest steps
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
         x_only = with_agent_only(x_a, jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
         from_start = rest = None
-        at_rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))
+        unit = demo_max if scale is not None else feature_spread(x_a)  # C_a's, before any agent-only dims
         if args.rest_pose:  # the shared features' squared distance from the demo's rest steps they are matched to
             rest = args.rest_pose * at_rest[:, None] * np.asarray(
                 gw.feature_cost(jnp.asarray(x_e) / demo_max, x_a / demo_max, jnp.ones(len(x_e)), jnp.ones(len(x_a))),
                 np.float64)
         if args.agent_only_scope == "rest":  # GW on x_a; the offsets along the agent-only dims at the demo's rest
-            unit = demo_max if scale is not None else feature_spread(x_a)
             only = agent_only_coords(jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)
             offset = np.asarray(jnp.linalg.norm(only - only[0], axis=-1) / unit, np.float64)
             rest = at_rest[:, None] * offset[None] ** 2 + (0.0 if rest is None else rest)
         elif args.agent_only_scope == "anchor":  # GW on x_a; the anchor's distances from the start on x_only
-            unit = demo_max if scale is not None else feature_spread(x_a)
             from_start = np.asarray(jnp.linalg.norm(x_only - x_only[0], axis=-1) / unit, np.float64)
         else:
             x_a = x_only

@@ -159,7 +159,7 @@ def rest_offset_cost(at_rest_e: jax.Array, offset_a: jax.Array, a: jax.Array, b:
     `solve`'s `linear_cost` it charges an agent for standing off its start while matched to the
     demo's rest, and leaves every move it makes while matched to the demo's motion free."""
     valid = (a > 0)[:, None] & (b > 0)[None, :] & at_rest_e[:, None]
-    return jnp.where(valid, jnp.broadcast_to(offset_a[None, :] ** 2, valid.shape), 0.0)
+    return jnp.where(valid, offset_a[None, :] ** 2, 0.0)
 
 
 def feature_cost(x_e: jax.Array, x_a: jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

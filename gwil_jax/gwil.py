@@ -36,6 +36,8 @@ MEASURES = ("uniform", "ramp", "mixed")
 STEP_REWARDS = ("distortion", "share", "episode")
 FEATURE_SCALES = ("none", "demo_std")
 AGENT_ONLY_SCOPES = ("gw", "anchor", "rest")
+# The fused terms `make_gwil` can add to GW², by the names its metrics log them under.
+FUSED_TERMS = ("time_term", "anchor_term", "rest_term", "pose_term")
 
 
 def trajectory_measure(mask: jax.Array, kind: str) -> jax.Array:
@@ -504,6 +506,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     expert = expert_side(cfg, demo, expert_task)
     check_feature_scale(cfg, env, expert)
     C_e, a = expert.C_e, expert.a
+    at_rest = demo_at_rest(C_e, cfg.rest_tolerance)  # (T_E/k,) the demo's rest, for the rest and pose terms
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
@@ -553,11 +556,9 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
                 lambda d_i, b_i: gw.start_anchor_cost(C_e[:, 0], d_i, a, b_i))(
                     distances_from_start(cfg, env, ep, expert, C_a), b)
         if cfg.agent_only_scope == "rest":
-            at_rest = demo_at_rest(C_e, cfg.rest_tolerance)
             terms["rest_term"] = jax.vmap(lambda o_i, b_i: gw.rest_offset_cost(at_rest, o_i, a, b_i))(
                 agent_only_offsets(cfg, env, ep, expert), b)
         if cfg.rest_pose > 0:
-            at_rest = demo_at_rest(C_e, cfg.rest_tolerance)
             x_e, x_a = expert.features / expert.spread, shared_features(cfg, env, ep, expert) / expert.spread
             terms["pose_term"] = cfg.rest_pose * at_rest[None, :, None] * jax.vmap(
                 lambda x_i, b_i: gw.feature_cost(x_e, x_i, a, b_i))(x_a, b)

@@ -32,7 +32,8 @@ import numpy as np
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.evaluate import jitted_task, mjx_episode
-from gwil_jax.gwil import AGENT_ONLY_SCOPES, FEATURE_SCALES, MEASURES, STEP_REWARDS, GWILConfig, make_gwil
+from gwil_jax.gwil import (AGENT_ONLY_SCOPES, FEATURE_SCALES, FUSED_TERMS, MEASURES, STEP_REWARDS, GWILConfig,
+                           make_gwil)
 
 PAIRS = {
     "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
@@ -338,8 +339,7 @@ def train_fields(state, metrics: dict, seconds: float, iteration_seconds: float)
 def eval_fields(ev: dict) -> dict:
     """A metrics row's fields of one evaluation (`evaluate`'s metrics, each of shape [seeds]): every
     metric's mean over seeds, and the per-seed values (`<metric>_per_seed`) of those compared across seeds."""
-    return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", "eval/time_term", "eval/anchor_term",
-                           "eval/rest_term", "eval/pose_term",
+    return seed_fields(ev, ("eval/true_return", "eval/terminated", "eval/gw2", *(f"eval/{t}" for t in FUSED_TERMS),
                            "eval/speed"))
 
 
