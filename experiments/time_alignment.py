@@ -172,6 +172,7 @@ def main(argv=None):
     trajs = candidates(agent_env, args.policy, args.seed, agent.episode_length, expert_env, demo)
     scale = demo_max if args.distance_scale == "expert" else None
     at_rest = np.asarray(demo_at_rest(jnp.asarray(C_e), args.rest_tolerance))  # the demo's rest steps
+    demo_pose = jnp.asarray(x_e) / demo_max  # the demo's features in the rest-pose term's units
     table = {}
     for name, (obs, action, ret) in trajs.items():
         x_a = features(agent, obs, action, args.agent_obs_dims, "--agent-obs-dims") / dim_scale
@@ -180,7 +181,7 @@ def main(argv=None):
         unit = demo_max if scale is not None else feature_spread(x_a)  # C_a's, before any agent-only dims
         if args.rest_pose:  # the shared features' squared distance from the demo's rest steps they are matched to
             rest = args.rest_pose * at_rest[:, None] * np.asarray(
-                gw.feature_cost(jnp.asarray(x_e) / demo_max, x_a / demo_max, jnp.ones(len(x_e)), jnp.ones(len(x_a))),
+                gw.feature_cost(demo_pose, x_a / demo_max, jnp.ones(len(x_e)), jnp.ones(len(x_a))),
                 np.float64)
         if args.agent_only_scope == "rest":  # GW on x_a; the offsets along the agent-only dims at the demo's rest
             only = agent_only_coords(jnp.asarray(obs), args.agent_only_dims, args.agent_only_weight, args.subsample)

@@ -507,6 +507,7 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     check_feature_scale(cfg, env, expert)
     C_e, a = expert.C_e, expert.a
     at_rest = demo_at_rest(C_e, cfg.rest_tolerance)  # (T_E/k,) the demo's rest, for the rest and pose terms
+    demo_pose = expert.features / expert.spread  # (T_E/k, d) the demo's features in the pose term's units
     T, k = cfg.episode_length, cfg.subsample
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
@@ -559,9 +560,9 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             terms["rest_term"] = jax.vmap(lambda o_i, b_i: gw.rest_offset_cost(at_rest, o_i, a, b_i))(
                 agent_only_offsets(cfg, env, ep, expert), b)
         if cfg.rest_pose > 0:
-            x_e, x_a = expert.features / expert.spread, shared_features(cfg, env, ep, expert) / expert.spread
+            x_a = shared_features(cfg, env, ep, expert) / expert.spread
             terms["pose_term"] = cfg.rest_pose * at_rest[None, :, None] * jax.vmap(
-                lambda x_i, b_i: gw.feature_cost(x_e, x_i, a, b_i))(x_a, b)
+                lambda x_i, b_i: gw.feature_cost(demo_pose, x_i, a, b_i))(x_a, b)
         return terms
 
     def pseudo_rewards(ep, C_a, b, L, out):
