@@ -2,12 +2,13 @@
 
 The scaling benchmark times iterations; this reads what training runs logged (`gwil_jax.run`'s
 `metrics.jsonl`, or a shipped copy in `experiments/logs/`) and reports, per run, the first
-evaluation at which the seeds' mean of a metric reached a threshold and, per seed, the first
-at which that seed's did: wall-clock seconds (compiles included, counted across resumes, as the
+evaluation at which the seeds' mean (or median) of a metric reached a threshold and, per seed,
+the first at which that seed's did: wall-clock seconds (compiles included, counted across resumes, as the
 bars count them), env steps of all seeds together and the iteration. A run directory also gives
 its config (episodes, episode length, seeds, solver) for the table.
 
-    python benchmarks/time_to_threshold.py runs/pendulum_cartpole-… --threshold 700
+    python benchmarks/time_to_threshold.py experiments/logs/gwil-pendulum_cartpole-h*.jsonl \\
+        --median --threshold 700                            # the cartpole's bar: the median of 5 seeds
     python benchmarks/time_to_threshold.py experiments/logs/gwil-maze_reflected-h100-4seeds*.jsonl \\
         --metric eval/terminated --threshold 0.9            # the maze's bar: goal in 90 % of episodes
     python benchmarks/time_to_threshold.py experiments/logs/gwil-cheetah_walker-*.jsonl \\
@@ -22,6 +23,7 @@ import argparse
 import json
 import math
 import os
+import statistics
 from typing import Optional
 
 from gwil_jax import cli
@@ -41,31 +43,40 @@ def first_reaching(rows: list, values, threshold: float) -> Optional[dict]:
     return None
 
 
-def time_to_threshold(rows: list, metric: str, threshold: float, absolute: bool = False) -> dict:
+def time_to_threshold(rows: list, metric: str, threshold: float, absolute: bool = False,
+                      statistic: str = "mean") -> dict:
     """What one run's log rows (dicts in iteration order) say about reaching `threshold` in
     `metric`, an evaluation's mean over seeds, with its per-seed values in `<metric>_per_seed`
-    (both as `gwil_jax.run` logs them). `absolute` compares |value| (a speed either way), the
-    mean then being that of the seeds' |values|, so that seeds going opposite ways do not cancel."""
+    (both as `gwil_jax.run` logs them). `statistic` "median" takes the seeds' median (of the
+    per-seed values) instead of their mean; the result names it (`<statistic>_reached`). `absolute`
+    compares |value| (a speed either way), the statistic then being that of the seeds' |values|,
+    so that seeds going opposite ways do not cancel."""
+    if statistic not in ("mean", "median"):
+        raise ValueError(f"statistic must be 'mean' or 'median', not {statistic!r}")
     evals = [r for r in rows if metric in r]
     if not evals:
         raise ValueError(f"no row logs {metric!r}")
     key = f"{metric}_per_seed"
     seeds = max((len(r[key]) for r in evals if key in r), default=0)
 
-    def mean(row):
-        if absolute and key in row:
-            return sum(abs(v) for v in row[key]) / len(row[key])
+    def of_seeds(row):
+        if key in row and (absolute or statistic == "median"):
+            values = [abs(v) if absolute else v for v in row[key]]
+            return statistics.median(values) if statistic == "median" else statistics.fmean(values)
+        if statistic == "median":
+            raise ValueError(f"an evaluation (iteration {row['iteration']}) logs no {key!r} to take a median of")
         return abs(row[metric]) if absolute else row[metric]
 
     def of_seed(s):
         return lambda row: (abs(row[key][s]) if absolute else row[key][s]) if key in row else None
 
-    best = max(evals, key=mean)
+    best = max(evals, key=of_seeds)
     seed_reached = [first_reaching(evals, of_seed(s), threshold) for s in range(seeds)]
     return dict(evaluations=len(evals), last_iteration=rows[-1]["iteration"], last_seconds=rows[-1]["seconds"],
                 last_env_steps=rows[-1]["env_steps"],
-                best=dict(iteration=best["iteration"], seconds=best["seconds"], value=mean(best)),
-                mean_reached=first_reaching(evals, mean, threshold), seeds=seeds, seed_reached=seed_reached,
+                best=dict(iteration=best["iteration"], seconds=best["seconds"], value=of_seeds(best)),
+                **{f"{statistic}_reached": first_reaching(evals, of_seeds, threshold)}, seeds=seeds,
+                seed_reached=seed_reached,
                 seeds_reaching=sum(hit is not None for hit in seed_reached))
 
 
@@ -94,32 +105,34 @@ def _main(argv=None):
     p.add_argument("--metric", default="eval/true_return", help="a logged evaluation metric (mean over seeds)")
     p.add_argument("--threshold", type=float, required=True)
     p.add_argument("--absolute", action="store_true", help="compare |value| (eval/speed: either direction)")
+    p.add_argument("--median", action="store_true", help="the seeds' median instead of their mean (the cartpole's bar)")
     p.add_argument("--out", type=cli.output_file, default=os.path.join(HERE, "results", "time_to_threshold.json"))
     args = p.parse_args(argv)
     if not math.isfinite(args.threshold):
         raise cli.UsageError(f"--threshold must be finite, got {args.threshold}")
+    statistic = "median" if args.median else "mean"
     results = []
     for path in args.runs:
         rows, config = _read(path)
         try:
             results.append(dict(run=path, config=config,
-                                **time_to_threshold(rows, args.metric, args.threshold, args.absolute)))
+                                **time_to_threshold(rows, args.metric, args.threshold, args.absolute, statistic)))
         except ValueError as e:
             raise cli.UsageError(f"{path}: {e}") from None
     what = f"|{args.metric}|" if args.absolute else args.metric
-    print(f"first evaluation with {what} >= {args.threshold:g} (mean over seeds; seeds: each its own)\n")
-    print("| run | config | evaluations | best mean (s) | mean reached | seeds reaching | first seed |")
+    print(f"first evaluation with {what} >= {args.threshold:g} ({statistic} over seeds; seeds: each its own)\n")
+    print(f"| run | config | evaluations | best {statistic} (s) | {statistic} reached | seeds reaching | first seed |")
     print("|---|---|---|---|---|---|---|")
     for r in results:
         config = ", ".join(f"{k}={v}" for k, v in r["config"].items()) or "-"
         firsts = [hit for hit in r["seed_reached"] if hit is not None]
         first_seed = min(firsts, key=lambda hit: hit["seconds"]) if firsts else None
         print(f"| {r['run']} | {config} | {r['evaluations']} | {r['best']['value']:.3g} ({r['best']['seconds']:.0f}) | "
-              f"{_when(r['mean_reached'])} | {r['seeds_reaching']} of {r['seeds']} | {_when(first_seed)} |")
+              f"{_when(r[statistic + '_reached'])} | {r['seeds_reaching']} of {r['seeds']} | {_when(first_seed)} |")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out + ".tmp", "w") as f:
-        json.dump(dict(metric=args.metric, threshold=args.threshold, absolute=args.absolute, runs=results), f,
-                  indent=1)
+        json.dump(dict(metric=args.metric, threshold=args.threshold, absolute=args.absolute, statistic=statistic,
+                       runs=results), f, indent=1)
     os.replace(args.out + ".tmp", args.out)
     print(f"\nwrote {args.out}")
 

@@ -1,8 +1,7 @@
 """The main job: GWIL end to end — an agent in one domain imitates one expert demo from another.
 
-    python -m gwil_jax.run --pair pendulum_cartpole          # preset by device (cpu/gpu)
-    python -m gwil_jax.run --pair maze_reflected              # with the pair's settings (PAIR_SETTINGS)
-    python -m gwil_jax.run --expert-env point_mass_maze --agent-env point_mass_maze_reflected  # without
+    python -m gwil_jax.run --pair pendulum_cartpole          # preset by device (cpu/gpu), PAIR_SETTINGS
+    python -m gwil_jax.run --expert-env pendulum_swingup --agent-env cartpole_swingup  # the paper's settings
     python -m gwil_jax.run --run-dir runs/pc --resume                   # the run's own settings
     python -m gwil_jax.run --run-dir runs/pc --resume --iterations 200  # train on
 
@@ -46,7 +45,18 @@ PAIRS = {
 # better than random actions past half way (experiments/README.md, "The maze"); with uniform
 # mass over 1000 steps, stopping short anywhere scores worse than flailing. Its rewards also need
 # more SAC updates per env step than the CPU preset's default gives.
+# The cartpole compares its pole alone with the pendulum (cos, sin, angular velocity: its
+# observation's dimensions 1, 2, 4), each feature in units of the demo's std and distances in the
+# demo's scale; a start anchor prices a pole that hangs where the demo's stands; the cart's x is
+# charged only on steps matched to the demo's upright rest, and a rest-pose term charges those
+# steps' distance from the demo's rest pose. Plain GW on all dimensions let SAC park the cart
+# or rest the pole hanging (median 74 at best in 10 minutes on one H100); these settings gave
+# medians of 817 and 752 at best, 649 and 722 at the end, on two H100 runs of 5 seeds each
+# (experiments/README.md, "pendulum_cartpole"). `--expert-env/--agent-env` runs the paper's.
 PAIR_SETTINGS = {
+    "pendulum_cartpole": dict(agent_obs_dims=(1, 2, 4), feature_scale="demo_std", distance_scale="expert",
+                              start_anchor=19.0, agent_only_dims=(0,), agent_only_weight=2.0,
+                              agent_only_scope="rest", rest_pose=3.0),
     "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
 }
 PRESETS = {
@@ -63,6 +73,8 @@ PRESETS = {
 # iteration did not.
 _MAZE_CPU = dict(num_envs=4, subsample=4, updates_per_iteration=600, num_iterations=250)
 PAIR_PRESETS = {
+    # 1024 updates per iteration left the pole's swing-up half learnt in 10 minutes (512 at best).
+    ("pendulum_cartpole", "gpu"): dict(updates_per_iteration=4096),
     ("maze_reflected", "cpu"): _MAZE_CPU,
     # The CPU preset (its replay and batch too), with more iterations for a GPU's pace (0.56-0.83 s
     # each on an H100, where 1 of 12 seeds reached the goal in 5 minutes); 16 episodes with 600

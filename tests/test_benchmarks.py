@@ -33,7 +33,7 @@ def test_results_that_cannot_be_written_are_refused_when_the_flags_are_read(scri
         f"{script}: error: argument --out: cannot write the output {tmp_path}: it is a directory")
 
 
-def test_time_to_threshold_finds_the_first_evaluation_of_the_mean_and_of_each_seed(tmp_path):
+def test_time_to_threshold_finds_the_first_evaluation_of_the_mean_or_median_and_of_each_seed(tmp_path):
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     (run_dir / "config.json").write_text(json.dumps({"agent_env": "walker_walk", "num_envs": 64, "seeds": 2}))
@@ -54,6 +54,18 @@ def test_time_to_threshold_finds_the_first_evaluation_of_the_mean_and_of_each_se
         assert result["mean_reached"]["iteration"] == mean_at and result["evaluations"] == 3
         assert [hit["iteration"] for hit in result["seed_reached"]] == seed_at and result["seeds_reaching"] == 2
         assert result["config"] == {"agent_env": "walker_walk", "num_envs": 64, "seeds": 2}
+    # The median of three seeds: 0.9 at iteration 3, then 1.0 (the mean gets to 1 at iteration 2).
+    rows = [{"iteration": i, "env_steps": 100 * i, "seconds": 10.0 * i, "eval/true_return": sum(seeds) / 3,
+             "eval/true_return_per_seed": seeds} for i, seeds in [(2, [3.0, 0.0, 0.0]), (3, [0.0, 0.9, 2.0]),
+                                                                 (4, [1.0, 1.0, 0.0])]]
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    for flags, reached in [([], ("mean_reached", 2)), (["--median"], ("median_reached", 4))]:
+        done = subprocess.run([sys.executable, script, str(run_dir), "--threshold", "1", "--out", str(out)] + flags,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        (result,) = json.loads(out.read_text())["runs"]
+        assert result[reached[0]]["iteration"] == reached[1]
+    assert result["best"] == {"iteration": 4, "seconds": 40.0, "value": 1.0}  # the best median
     done = subprocess.run([sys.executable, script, str(run_dir), "--metric", "eval/gw2", "--threshold", "1",
                            "--out", str(tmp_path / "never.json")], capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and done.stderr.strip() == f"error: {run_dir}: no row logs 'eval/gw2'"

@@ -18,7 +18,8 @@ from gwil_jax import checkpoint, cli, demos, evaluate, policy, run, train_expert
 from gwil_jax.gwil import GWILConfig
 
 PENDULUM_DEMO = demos.shipped("pendulum_swingup")
-SHIPPED_MAZE_POLICY = os.path.join(os.path.dirname(__file__), "..", "experiments", "policies", "maze_reflected-cpu")
+SHIPPED_POLICIES = os.path.join(os.path.dirname(__file__), "..", "experiments", "policies")
+SHIPPED_MAZE_POLICY = os.path.join(SHIPPED_POLICIES, "maze_reflected-cpu")
 
 
 @pytest.fixture(scope="module")
@@ -200,7 +201,7 @@ def test_bad_inputs_are_one_line_and_touch_nothing(demo_path, tmp_path, capsys, 
         (["--external-reward-weight", "nan"], "external_reward_weight must be finite"),
         (["--run-dir", str(tmp_path / "a_file" / "run")], "a_file is not a writable directory"),
         (["--demo", str(tmp_path / "still.npz")], "single point in its features: GW has no distances to match"),
-        (["--feature-scale", "demo_std"], "but cartpole_swingup compares 6 and the demo 4"),
+        (["--agent-obs-dims", "0,1,2,3,4"], "but cartpole_swingup compares 6 and the demo 4"),
     ]
     demos.save(str(tmp_path / "still.npz"), demos.Demo(np.ones((10, 3)), np.zeros((10, 1)), np.zeros(10), {}))
     (tmp_path / "a_file").write_text("")
@@ -816,7 +817,8 @@ def test_agent_i_of_a_seed_has_one_key_whatever_the_number_of_seeds():
 
 
 def test_pair_settings_apply_under_flags():
-    """`--pair maze_reflected` brings the maze's settings; explicit flags win; other pairs keep the paper's."""
+    """A pair brings its settings (the maze's, the cartpole's); explicit flags win; --expert-env/--agent-env
+    keep the paper's."""
     cfg = run.config_from(run.parse(["--pair", "maze_reflected", "--preset", "cpu"]))
     assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (True, "ramp", "expert", 300)
     assert (cfg.num_envs, cfg.subsample, cfg.updates_per_iteration) == (4, 4, 600)
@@ -824,8 +826,24 @@ def test_pair_settings_apply_under_flags():
                                      "--measure", "uniform", "--episode-length", "1000"]))
     assert (cfg.state_only, cfg.measure, cfg.episode_length) == (False, "uniform", 1000)
     assert (cfg.num_envs, cfg.sac.batch_size, cfg.num_iterations, cfg.num_eval_envs) == (4, 256, 600, 16)
-    cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu"]))
-    assert (cfg.state_only, cfg.measure, cfg.distance_scale, cfg.episode_length) == (False, "uniform", "own", 1000)
+    cfg = run.config_from(run.parse(["--pair", "pendulum_cartpole", "--preset", "cpu", "--rest-pose", "0"]))
+    assert (cfg.agent_obs_dims, cfg.agent_only_scope, cfg.rest_pose, cfg.updates_per_iteration) == ((1, 2, 4), "rest",
+                                                                                                  0.0, 128)
+    cfg = run.config_from(run.parse(["--expert-env", "pendulum_swingup", "--agent-env", "cartpole_swingup",
+                                     "--preset", "cpu"]))
+    assert (cfg.agent_obs_dims, cfg.distance_scale, cfg.feature_scale, cfg.start_anchor) == (None, "own", "none", 0.0)
+
+
+@pytest.mark.parametrize("name", ["pendulum_cartpole-h100-pole-demo-std-4096-updates-cart-x-rest-2-pose-3",
+                                  "pendulum_cartpole-h100-pole-demo-std-4096-updates-cart-x-rest-2-pose-3-seed-1"])
+def test_the_pairs_gpu_command_is_the_shipped_bar_run(name):
+    """`--pair pendulum_cartpole --preset gpu --seeds 5 --minutes 10` (with the run's --seed) is the
+    config of the shipped H100 runs the README's results table reports against the bar."""
+    with open(os.path.join(SHIPPED_POLICIES, name, "config.json")) as f:
+        shipped = json.load(f)
+    args = run.parse(["--pair", "pendulum_cartpole", "--preset", "gpu", "--seeds", "5", "--minutes", "10",
+                      "--seed", str(shipped["seed"])])
+    assert json.loads(run.config_json(run.config_from(args), args)) == shipped
 
 
 def test_sac_flags_override_the_preset_and_reject_bad_values():
