@@ -3,9 +3,9 @@
 The scaling benchmark times iterations; this reads what training runs logged (`gwil_jax.run`'s
 `metrics.jsonl`, or a shipped copy in `experiments/logs/`) and reports, per run, the first
 evaluation at which the seeds' mean (or median) of a metric reached a threshold and, per seed,
-the first at which that seed's did: wall-clock seconds (compiles included, counted across resumes, as the
-bars count them), env steps of all seeds together and the iteration. A run directory also gives
-its config (episodes, episode length, seeds, solver) for the table.
+the first at which that seed's did: wall-clock seconds (compiles included, counted across
+resumes, as the bars count them), env steps of all seeds together and the iteration. A run
+directory also gives its config (episodes, episode length, seeds, solver) for the table.
 
     python benchmarks/time_to_threshold.py experiments/logs/gwil-pendulum_cartpole-h*.jsonl \\
         --median --threshold 700                            # the cartpole's bar: the median of 5 seeds

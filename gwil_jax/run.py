@@ -45,6 +45,7 @@ PAIRS = {
 # better than random actions past half way (experiments/README.md, "The maze"); with uniform
 # mass over 1000 steps, stopping short anywhere scores worse than flailing. Its rewards also need
 # more SAC updates per env step than the CPU preset's default gives.
+#
 # The cartpole compares its pole alone with the pendulum (cos, sin, angular velocity: its
 # observation's dimensions 1, 2, 4), each feature in units of the demo's std and distances in the
 # demo's scale; a start anchor prices a pole that hangs where the demo's stands; the cart's x is
@@ -54,10 +55,10 @@ PAIRS = {
 # medians of 817 and 752 at best, 649 and 722 at the end, on two H100 runs of 5 seeds each
 # (experiments/README.md, "pendulum_cartpole"). `--expert-env/--agent-env` runs the paper's.
 PAIR_SETTINGS = {
+    "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
     "pendulum_cartpole": dict(agent_obs_dims=(1, 2, 4), feature_scale="demo_std", distance_scale="expert",
                               start_anchor=19.0, agent_only_dims=(0,), agent_only_weight=2.0,
                               agent_only_scope="rest", rest_pose=3.0),
-    "maze_reflected": dict(state_only=True, measure="ramp", distance_scale="expert", episode_length=300),
 }
 PRESETS = {
     # Minutes on 2 CPU cores: few episodes, GW on every 10th step (T = 100).
