@@ -161,7 +161,7 @@ def main(argv=None):
         x_e = features(expert, demo.obs, demo.action, args.expert_obs_dims, "--expert-obs-dims")
     except ValueError as e:  # an obs dimension the task lacks
         p.error(str(e))
-    dim_scale = demo_dimension_scale(x_e) if args.feature_scale == "demo_std" else np.ones(x_e.shape[1], np.float32)
+    dim_scale = demo_dimension_scale(x_e) if args.feature_scale == "demo_std" else 1.0  # the sides' widths may differ
     x_e = x_e / dim_scale
     d_a = feature_width(agent, args.agent_obs_dims, not args.state_action)
     if args.feature_scale == "demo_std" and d_a != x_e.shape[1]:
