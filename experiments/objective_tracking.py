@@ -29,7 +29,7 @@ from scipy import stats
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from experiments.loop import read_logs, write_result  # noqa: E402
-from gwil_jax import gwil  # noqa: E402
+from gwil_jax import gwil, run  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 FUSED_TERMS = tuple(f"eval/{t}" for t in gwil.FUSED_TERMS)
@@ -49,11 +49,9 @@ def tracking(rows: list) -> dict:
     returns, gw2, objective = [], [], []
     has_terms = all(f"{t}_per_seed" in r for r in trained for t in FUSED_TERMS if t in r)
     for r in trained:
-        per_seed_terms = [r[f"{t}_per_seed"] for t in FUSED_TERMS if f"{t}_per_seed" in r]
-        for s, ret in enumerate(r["eval/true_return_per_seed"]):
-            returns.append(ret)
-            gw2.append(r["eval/gw2_per_seed"][s])
-            objective.append(gw2[-1] + sum(term[s] for term in per_seed_terms))
+        returns.extend(r["eval/true_return_per_seed"])
+        gw2.extend(r["eval/gw2_per_seed"])
+        objective.extend(run.eval_objective(r))
 
     def spearman(values):  # None where either side is constant (every return 0, say): no ranks
         if len(set(values)) < 2 or len(set(returns)) < 2:

@@ -8,8 +8,9 @@
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
 events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
 policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once (vmapped over
-the seed axis); the summary's `seed_by_gw2` names the one whose last evaluation has the lowest
-GW² to the demo (the video shows it), a choice made without the true reward.
+the seed axis); the summary's `seed_by_objective` names the one whose last evaluation has the lowest
+objective, GW² to the demo plus any fused term (the video shows it), a choice made without the
+true reward.
 """
 
 from __future__ import annotations
@@ -356,6 +357,13 @@ def eval_fields(ev: dict) -> dict:
                            "eval/speed"))
 
 
+def eval_objective(row: dict) -> list:
+    """An evaluation row's objective seed by seed, what training lowers: its GW² plus each fused
+    term logged (`eval/<term>_per_seed`, each already times its weight)."""
+    terms = [row[f"eval/{t}_per_seed"] for t in FUSED_TERMS if f"eval/{t}_per_seed" in row]
+    return [gw2 + sum(term[s] for term in terms) for s, gw2 in enumerate(row["eval/gw2_per_seed"])]
+
+
 def seed_fields(metrics: dict, per_seed: tuple) -> dict:
     """Each metric of shape [seeds] as its mean over seeds, and those named in `per_seed` (where
     present) also seed by seed, as `<metric>_per_seed`."""
@@ -463,14 +471,14 @@ def run(args) -> dict:
         _plot(rows, run_dir)
     evals = [r for r in rows if "eval/gw2" in r]
     # The imitation objective alone picks a seed (the true return is never looked at).
-    best = int(np.argmin(evals[-1]["eval/gw2_per_seed"])) if evals and "eval/gw2_per_seed" in evals[-1] else 0
+    best = int(np.argmin(eval_objective(evals[-1]))) if evals and "eval/gw2_per_seed" in evals[-1] else 0
     if rows and not args.no_video and not stop.requested:
         _video(run_dir, cfg, demo_path, seed=best)
     summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
                "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
                "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
                "last_true_return": evals[-1]["eval/true_return"] if evals else None,
-               "seed_by_gw2": best,
+               "seed_by_objective": best,
                **({"last_speed_per_seed": evals[-1]["eval/speed_per_seed"]}
                   if evals and "eval/speed_per_seed" in evals[-1] else {}),
                "seconds": rows[-1]["seconds"] if rows else 0.0,

@@ -66,7 +66,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
             assert len(r[f"{k}_per_seed"]) == 2
             np.testing.assert_allclose(np.mean(r[f"{k}_per_seed"]), r[k], rtol=1e-6)
     # The seed the run names is the one of lowest last-evaluation GW² (chosen without the true reward).
-    assert summary["seed_by_gw2"] == int(np.argmin(rows[-1]["eval/gw2_per_seed"]))
+    assert summary["seed_by_objective"] == int(np.argmin(run.eval_objective(rows[-1])))
     np.testing.assert_allclose(np.mean(rows[-1]["eval/gw2_per_seed"]), rows[-1]["eval/gw2"], rtol=1e-6)
     # pseudo-return: the training episodes' summed pseudo-rewards, -T_A × GW² (step_reward='distortion').
     assert rows[-1]["pseudo_return"] < 0
@@ -832,6 +832,13 @@ def test_pair_settings_apply_under_flags():
     cfg = run.config_from(run.parse(["--expert-env", "pendulum_swingup", "--agent-env", "cartpole_swingup",
                                      "--preset", "cpu"]))
     assert (cfg.agent_obs_dims, cfg.distance_scale, cfg.feature_scale, cfg.start_anchor) == (None, "own", "none", 0.0)
+
+
+def test_the_seed_shown_is_the_one_of_lowest_objective_not_of_lowest_gw2():
+    row = {"eval/gw2_per_seed": [0.01, 0.02, 0.03], "eval/anchor_term_per_seed": [0.5, 0.1, 0.2],
+           "eval/rest_term_per_seed": [0.0, 0.05, 0.0], "eval/true_return_per_seed": [1.0, 2.0, 3.0]}
+    np.testing.assert_allclose(run.eval_objective(row), [0.51, 0.17, 0.23])
+    assert run.eval_objective({"eval/gw2_per_seed": [0.2, 0.1]}) == [0.2, 0.1]  # plain GW: GW² alone
 
 
 @pytest.mark.parametrize("name", ["pendulum_cartpole-h100-pole-demo-std-4096-updates-cart-x-rest-2-pose-3",
