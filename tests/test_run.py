@@ -65,7 +65,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
         for k in ("true_return", "episode_length"):
             assert len(r[f"{k}_per_seed"]) == 2
             np.testing.assert_allclose(np.mean(r[f"{k}_per_seed"]), r[k], rtol=1e-6)
-    # The seed the run names is the one of lowest last-evaluation GW² (chosen without the true reward).
+    # The seed the run names is the one of lowest last-evaluation objective (chosen without the true reward).
     assert summary["seed_by_objective"] == int(np.argmin(run.eval_objective(rows[-1])))
     np.testing.assert_allclose(np.mean(rows[-1]["eval/gw2_per_seed"]), rows[-1]["eval/gw2"], rtol=1e-6)
     # pseudo-return: the training episodes' summed pseudo-rewards, -T_A × GW² (step_reward='distortion').
