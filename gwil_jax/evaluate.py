@@ -1,6 +1,6 @@
 """Run a learned policy on its task's true reward, in our MJX task or in dm_control's.
 
-    python -m gwil_jax.evaluate runs/pendulum_cartpole-… [--sim dm_control] [--episodes 5] [--seed 0]
+    python -m gwil_jax.evaluate runs/pendulum_cartpole-… [--sim dm_control] [--episodes 5] [--seed 0] [--best]
     python -m gwil_jax.evaluate runs/expert-cheetah_run-… --sim dm_control     # an expert's run
     python -m gwil_jax.evaluate runs/sparse-… --env cartpole_swingup   # another task of the same spaces
 
@@ -122,11 +122,13 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=5)
     p.add_argument("--seed", type=int, default=0, help="which of the run's seeds")
     p.add_argument("--env", help="run it in this registered task instead of its own (same spaces)")
+    p.add_argument("--best", action="store_true",
+                   help="the seed's policy at its evaluation of lowest objective (policy_best.msgpack), not the last")
     args = p.parse_args(argv)
     try:
         if args.episodes < 1:
             raise ValueError(f"--episodes must be at least 1, got {args.episodes}")
-        act = policy_lib.load(args.run_dir, args.seed)
+        act = policy_lib.load(args.run_dir, args.seed, best=args.best)
         runner = mjx_returns if args.sim == "mjx" else dm_control_returns
         name = task_for(act, args.env)
         returns = runner(act, name, args.episodes, args.seed)

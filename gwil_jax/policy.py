@@ -1,12 +1,14 @@
 """A learned policy as a plain function: NumPy observation in, NumPy action out.
 
     act = gwil_jax.policy.load("runs/pendulum_cartpole-…")     # seed 0 of the run
+    act = gwil_jax.policy.load(run_dir, seed=2, best=True)     # seed 2 at its lowest-objective evaluation
     action = act(obs)                                           # (d_obs,) or (n, d_obs) → [-1, 1]
     action = act(obs, step=t)                                   # a run with --observe-time: t of the episode
 
 `gwil_jax.run` writes `policy.msgpack` (the actors of every seed) beside `config.json` at each
 checkpoint and at its end; `gwil_jax.train_expert` writes its one actor the same way, so an
-expert's run loads too, and so does a run killed after its first checkpoint.
+expert's run loads too, and so does a run killed after its first checkpoint. `gwil_jax.run` also
+writes `policy_best.msgpack`: each seed's actor at its evaluation of lowest objective so far.
 """
 
 from __future__ import annotations
@@ -24,19 +26,22 @@ from gwil_jax import sac
 from gwil_jax.gwil import observation_with_time
 
 POLICY_FILE = "policy.msgpack"
+BEST_POLICY_FILE = "policy_best.msgpack"  # each seed at its evaluation of lowest objective (gwil_jax.run)
 
 
-def save(run_dir: str, actor_params) -> None:
-    """Write the (seed-stacked) actor parameters atomically."""
-    tmp = os.path.join(run_dir, POLICY_FILE + ".tmp")
+def save(run_dir: str, actor_params, name: str = POLICY_FILE) -> None:
+    """Write the (seed-stacked) actor parameters atomically as `run_dir`/`name`."""
+    tmp = os.path.join(run_dir, name + ".tmp")
     with open(tmp, "wb") as f:
         f.write(flax.serialization.to_bytes(jax.device_get(actor_params)))
-    os.replace(tmp, os.path.join(run_dir, POLICY_FILE))
+    os.replace(tmp, os.path.join(run_dir, name))
 
 
-def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
+def load(run_dir: str, seed: int = 0, best: bool = False) -> Callable[..., np.ndarray]:
     """The deterministic policy (tanh of the actor's mean) of seed `seed` of a `gwil_jax.run`,
-    or of the expert of a `gwil_jax.train_expert` run (one seed).
+    or of the expert of a `gwil_jax.train_expert` run (one seed): the last one, or with `best`
+    the seed's actor at its evaluation of lowest objective (`policy_best.msgpack`, chosen without
+    the true reward; `policy_best.json` says at which iteration).
 
     The function carries `env_name` (the task it acts in), `observation_size` and
     `action_size` (that task's, before any time input), `action_repeat` (task steps each
@@ -47,10 +52,14 @@ def load(run_dir: str, seed: int = 0) -> Callable[..., np.ndarray]:
     (..., d), d = `observation_size` (+ 1, step / T, with a horizon) → actions (..., `action_size`)
     in [-1, 1]. The actor runs at full float32 matmul precision on every backend (a GPU's default
     TF32 moves actions by ~1e-4)."""
-    config_path, policy_path = os.path.join(run_dir, "config.json"), os.path.join(run_dir, POLICY_FILE)
+    config_path = os.path.join(run_dir, "config.json")
+    policy_path = os.path.join(run_dir, BEST_POLICY_FILE if best else POLICY_FILE)
     if not os.path.isfile(config_path):
         raise FileNotFoundError(f"{config_path} not found: is {run_dir} a gwil_jax.run or train_expert directory?")
     if not os.path.isfile(policy_path):
+        if best:
+            raise FileNotFoundError(f"{policy_path} not found: gwil_jax.run writes it at each checkpoint after an "
+                                    "evaluation (since stop 76; train_expert does not)")
         raise FileNotFoundError(f"{policy_path} not found: the run writes it at each checkpoint and at its end, "
                                 "and this one has reached neither (--resume it)")
     try:

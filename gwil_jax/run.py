@@ -6,11 +6,12 @@
     python -m gwil_jax.run --run-dir runs/pc --resume --iterations 200  # train on
 
 Everything of a run lives in --run-dir: config.json, metrics.jsonl / metrics.csv, TensorBoard
-events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints and
-policy.msgpack (`gwil_jax.policy.load`). `--seeds K` trains K agents at once (vmapped over
-the seed axis); the summary's `seed_by_objective` names the one whose last evaluation has the lowest
-objective, GW² to the demo plus any fused term (the video shows it), a choice made without the
-true reward.
+events, learning-curve plots (curves.png), agent_vs_expert.mp4, orbax checkpoints, policy.msgpack
+(`gwil_jax.policy.load`) and policy_best.msgpack / policy_best.json (each seed at its evaluation of
+lowest objective, `load(..., best=True)`). `--seeds K` trains K agents at once (vmapped over the
+seed axis); the summary's `seed_by_objective` names the one whose last evaluation has the lowest
+objective, GW² to the demo plus any fused term (the video shows it), a choice made without the true
+reward.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import json
 import os
 import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, NamedTuple, Optional
 
 import jax
 import numpy as np
@@ -364,6 +365,42 @@ def eval_objective(row: dict) -> list:
     return [gw2 + sum(term[s] for term in terms) for s, gw2 in enumerate(row["eval/gw2_per_seed"])]
 
 
+BEST_JSON = "policy_best.json"  # beside policy.BEST_POLICY_FILE: at which iteration each seed's was evaluated
+
+
+class BestPolicy(NamedTuple):
+    """Each seed's actor at its evaluation of lowest objective so far (`eval_objective`; the true
+    return is never looked at), as host arrays: objective [seeds] (inf before the first
+    evaluation), iteration [seeds] (0 then), actor (the seed-stacked actor parameters)."""
+    objective: np.ndarray
+    iteration: np.ndarray
+    actor: dict
+
+
+def kept_best(best: BestPolicy, row: dict, actor) -> BestPolicy:
+    """`best` with the seeds whose objective at evaluation `row` is below their best so far taking
+    that evaluation's iteration, objective and actor (seed-stacked `actor`, fetched only then)."""
+    objective = np.asarray(eval_objective(row), np.float32)
+    better = objective < best.objective
+    if not better.any():
+        return best
+    pick = lambda new, old: np.where(better.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)  # noqa: E731
+    return BestPolicy(pick(objective, best.objective), pick(np.int32(row["iteration"]), best.iteration),
+                      jax.tree.map(pick, jax.device_get(actor), best.actor))
+
+
+def save_best(run_dir: str, best: BestPolicy) -> None:
+    """The run directory's `policy_best.msgpack` (`policy.load(..., best=True)`) and
+    `policy_best.json` (each seed's iteration and objective), once a seed has been evaluated."""
+    if not np.isfinite(best.objective).any():
+        return
+    policy.save(run_dir, best.actor, policy.BEST_POLICY_FILE)
+    with open(os.path.join(run_dir, BEST_JSON + ".tmp"), "w") as f:
+        json.dump({"iteration_per_seed": best.iteration.tolist(),
+                   "objective_per_seed": [float(x) for x in best.objective]}, f)
+    os.replace(os.path.join(run_dir, BEST_JSON + ".tmp"), os.path.join(run_dir, BEST_JSON))
+
+
 def seed_fields(metrics: dict, per_seed: tuple) -> dict:
     """Each metric of shape [seeds] as its mean over seeds, and those named in `per_seed` (where
     present) also seed by seed, as `<metric>_per_seed`."""
@@ -390,8 +427,15 @@ def run(args) -> dict:
     mgr = checkpoint.manager(os.path.join(run_dir, "checkpoints"))
     # A checkpoint may lack the buffer (--no-checkpoint-replay); a resumed run then starts it empty.
     without_replay = jax.tree.map(lambda _: True, state).replace(buffer=jax.tree.map(lambda _: False, state.buffer))
+    best = BestPolicy(np.full(args.seeds, np.inf, np.float32), np.zeros(args.seeds, np.int32),
+                      jax.device_get(state.agent.actor))
+    # Checkpoints hold the best policy beside the state, so that a resume keeps it exactly; one
+    # written before they did resumes with none yet.
+    keep_best, best_optional = (jax.tree.map(lambda _: flag, best) for flag in (True, False))
+    keep_state = jax.tree.map(lambda _: True, state) if args.checkpoint_replay else without_replay
     if args.resume:
-        state = layout.place(cli.resumed_state(mgr, state, run_dir, required=without_replay))
+        state, best = cli.resumed_state(mgr, (state, best), run_dir, required=(without_replay, best_optional))
+        state, best = layout.place(state), jax.device_get(best)
         if int(np.asarray(state.iteration)[0]) > 0 and int(np.asarray(state.buffer.size).max()) == 0:
             print("--resume: the checkpoint holds no replay buffer (--no-checkpoint-replay), so it refills from "
                   "the next iteration's episodes", file=sys.stderr)
@@ -441,6 +485,7 @@ def run(args) -> dict:
                 eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
                 row.update(eval_fields(ev))
                 last_eval = row
+                best = kept_best(best, row, state.agent.actor)
             rows.append(row)
             log.write(json.dumps(row) + "\n"), log.flush()
             if writer is not None:
@@ -455,7 +500,8 @@ def run(args) -> dict:
                        sps=f"{cfg.num_envs * cfg.episode_length * args.seeds / row['iteration_seconds']:.0f}")
             if done % args.checkpoint_every == 0 or done == cfg.num_iterations or out_of_time:
                 policy.save(run_dir, state.agent.actor)  # first: the user's result, small and quick
-                checkpoint.save(mgr, done, state, keep=None if args.checkpoint_replay else without_replay)
+                save_best(run_dir, best)
+                checkpoint.save(mgr, done, (state, best), keep=(keep_state, keep_best))
             if out_of_time:
                 break
     bar.close()
@@ -471,14 +517,14 @@ def run(args) -> dict:
         _plot(rows, run_dir)
     evals = [r for r in rows if "eval/gw2" in r]
     # The imitation objective alone picks a seed (the true return is never looked at).
-    best = int(np.argmin(eval_objective(evals[-1]))) if evals and "eval/gw2_per_seed" in evals[-1] else 0
+    seed_shown = int(np.argmin(eval_objective(evals[-1]))) if evals and "eval/gw2_per_seed" in evals[-1] else 0
     if rows and not args.no_video and not stop.requested:
-        _video(run_dir, cfg, demo_path, seed=best)
+        _video(run_dir, cfg, demo_path, seed=seed_shown)
     summary = {"run_dir": run_dir, "iterations": len(rows), "env_steps": rows[-1]["env_steps"] if rows else 0,
                "first_eval_gw2": evals[0]["eval/gw2"] if evals else None,
                "last_eval_gw2": evals[-1]["eval/gw2"] if evals else None,
                "last_true_return": evals[-1]["eval/true_return"] if evals else None,
-               "seed_by_objective": best,
+               "seed_by_objective": seed_shown, "best_iteration_per_seed": best.iteration.tolist(),
                **({"last_speed_per_seed": evals[-1]["eval/speed_per_seed"]}
                   if evals and "eval/speed_per_seed" in evals[-1] else {}),
                "seconds": rows[-1]["seconds"] if rows else 0.0,

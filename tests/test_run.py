@@ -157,7 +157,8 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     # A resume keeps the run's budget, and may change what its checkpoints hold: iteration 3's has
     # the buffer again, the one iteration's episodes since the resume.
     assert json.load(open(light / "config.json"))["minutes"] == 60
-    resumed = checkpoint.restore_latest(checkpoint.manager(str(light / "checkpoints")), like)
+    best_like = run.BestPolicy(np.zeros(2, np.float32), np.zeros(2, np.int32), jax.device_get(like.agent.actor))
+    resumed, _ = checkpoint.restore_latest(checkpoint.manager(str(light / "checkpoints")), (like, best_like))
     np.testing.assert_array_equal(resumed.buffer.size, [4 * 60] * 2)
     np.testing.assert_array_equal(resumed.iteration, [3, 3])
     # A damaged latest checkpoint (a disk filled, say) is removed once the one before reads.
@@ -169,6 +170,18 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     assert "removed checkpoint 5; resuming from 4" in capsys.readouterr().err
     assert [json.loads(line)["iteration"] for line in open(run_dir / "metrics.jsonl")] == list(range(1, 9))
     assert checkpoint.manager(str(run_dir / "checkpoints")).all_steps() == [6, 8]
+    # Each seed's best policy is of its evaluation of lowest objective in the log, across the resumes
+    # (the one from checkpoint 4 kept what checkpoint 4 knew, not what iteration 5 evaluated before).
+    evals = [r for r in map(json.loads, open(run_dir / "metrics.jsonl")) if "eval/gw2_per_seed" in r]
+    objectives = np.array([run.eval_objective(r) for r in evals])  # [evaluations, seeds]
+    kept = json.load(open(run_dir / "policy_best.json"))
+    assert kept["iteration_per_seed"] == [evals[i]["iteration"] for i in np.argmin(objectives, 0)]
+    np.testing.assert_allclose(kept["objective_per_seed"], objectives.min(0), rtol=1e-6)
+    assert policy.load(str(run_dir), seed=1, best=True)(np.zeros(5)).shape == (1,)
+    (tmp_path / "unevaluated").mkdir()
+    (tmp_path / "unevaluated" / "config.json").write_text((run_dir / "config.json").read_text())
+    with pytest.raises(FileNotFoundError, match="policy_best.msgpack not found"):
+        policy.load(str(tmp_path / "unevaluated"), best=True)
     with open(run_dir / "metrics.jsonl", "a") as f:  # damage other than a cut-off last line is refused
         f.write("not json\n" + json.dumps({"iteration": 4, "seconds": 1.0}) + "\n")
     with pytest.raises(SystemExit):
