@@ -847,7 +847,7 @@ def test_pair_settings_apply_under_flags():
     assert (cfg.agent_obs_dims, cfg.distance_scale, cfg.feature_scale, cfg.start_anchor) == (None, "own", "none", 0.0)
 
 
-def test_the_seed_shown_is_the_one_of_lowest_objective_not_of_lowest_gw2():
+def test_eval_objective_adds_each_fused_term_to_gw2_seed_by_seed():
     row = {"eval/gw2_per_seed": [0.01, 0.02, 0.03], "eval/anchor_term_per_seed": [0.5, 0.1, 0.2],
            "eval/rest_term_per_seed": [0.0, 0.05, 0.0], "eval/true_return_per_seed": [1.0, 2.0, 3.0]}
     np.testing.assert_allclose(run.eval_objective(row), [0.51, 0.17, 0.23])
