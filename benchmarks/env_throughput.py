@@ -6,7 +6,8 @@
 
 Each measurement resets a batch, compiles a scan of `--steps` steps under random actions,
 then times a second scan (median of `--repeats`). `--settings` picks the MJX model settings
-(`default`: what `envs.make` uses; `shipped`: dm_control's as shipped). Where dm_control is
+(`default`: what `envs.make` uses; `shipped`: MuJoCo's 100 solver / 50 line-search iterations, as
+dm_control ships its models; `few`: 4 / 8, `envs.FEW_ITERATIONS`). Where dm_control is
 installed, its steps/s on one CPU core (the paper code's setting) are measured too and every
 row gets the ratio. Prints a table and writes JSON.
 """
@@ -23,6 +24,10 @@ import jax
 
 import envs
 from gwil_jax import cli
+
+
+# `--settings` → envs.make's keyword arguments (every task takes `settings`).
+SETTINGS = {"default": {}, "shipped": {"settings": envs.AS_SHIPPED}, "few": {"settings": envs.FEW_ITERATIONS}}
 
 
 def mjx_steps_per_s(env, batch, steps, repeats, key):
@@ -75,7 +80,7 @@ def main(argv=None):
     parser.add_argument("--batches", type=cli.positive_ints, default="256,1024,4096,16384")
     parser.add_argument("--steps", type=cli.positive_int, default=100, help="env steps per timed scan")
     parser.add_argument("--repeats", type=cli.positive_int, default=3)
-    parser.add_argument("--settings", choices=["default", "shipped"], default="default")
+    parser.add_argument("--settings", choices=sorted(SETTINGS), default="default")
     parser.add_argument("--dm-control-only", action="store_true")
     parser.add_argument("--out", type=cli.output_file, default="benchmarks/results/env_throughput.json")
     args = parser.parse_args(argv)
@@ -90,8 +95,7 @@ def main(argv=None):
     if not args.dm_control_only:
         print(f"device: {device} ({jax.default_backend()}), jax {jax.__version__}, settings={args.settings}")
         for task in tasks:
-            kwargs = {"settings": envs.AS_SHIPPED} if args.settings == "shipped" and task in envs.DM_CONTROL_NAMES else {}
-            env = envs.make(task, **kwargs)
+            env = envs.make(task, **SETTINGS[args.settings])
             for batch in args.batches:
                 sps = mjx_steps_per_s(env, batch, args.steps, args.repeats, jax.random.PRNGKey(0))
                 base = dmc.get(task)

@@ -17,8 +17,6 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mujoco import mjx
-
 from envs import base
 
 HALF = 0.4  # the arena is [-HALF, HALF]²
@@ -81,14 +79,17 @@ def corridor_progress(position: jnp.ndarray, waypoints: jnp.ndarray) -> jnp.ndar
 class PointMassMaze(base.Task):
     episode_length = 1000
 
-    def __init__(self, reflected: bool = False, reward: str = "sparse"):
+    # A sphere against boxes: 4 / 8 solver iterations follow MuJoCo's own step through the wall
+    # contacts (tests/test_envs.py), as MuJoCo's default 100 / 50 do, in fewer device loop turns.
+    def __init__(self, reflected: bool = False, reward: str = "sparse",
+                 settings: base.MJXSettings = base.FEW_ITERATIONS):
         if reward not in ("sparse", "dense"):
             raise ValueError(f"reward must be 'sparse' or 'dense', not {reward!r}")
         self.reflected, self.reward_kind = reflected, reward
         self.sign = -1.0 if reflected else 1.0
         # The reflection of states and actions, an isometry: diag(1, sign) on each (x, y) pair.
         self.reflection = jnp.array([1.0, self.sign], jnp.float32)
-        model = base.load_model(mujoco.MjSpec.from_string(_xml(self.sign)))
+        model = base.load_model(mujoco.MjSpec.from_string(_xml(self.sign)), settings)
         super().__init__(model, n_frames=1)
         self.start = jnp.array(START, jnp.float32) * self.reflection
         self.goal = jnp.array(GOAL, jnp.float32) * self.reflection
@@ -99,7 +100,7 @@ class PointMassMaze(base.Task):
         return self.start, jnp.zeros(2)
 
     def refresh(self, data):
-        return mjx.kinematics(self.sys, data)  # obs and reward read xmat/qpos/qvel only
+        return data  # obs and reward read qpos and qvel only, which the step leaves current
 
     def observation(self, data):
         return jnp.concatenate([data.qvel[:2], data.qpos[:2], self.goal])

@@ -33,6 +33,8 @@ from gwil_jax.train import require_positive, sac_updates
 
 
 MEASURES = ("uniform", "ramp", "mixed")
+# SAC's exploration noise in training episodes → the exponent of its power spectrum 1 / f^β.
+EXPLORATION_NOISES = {"white": 0.0, "pink": 1.0}
 STEP_REWARDS = ("distortion", "share", "episode")
 FEATURE_SCALES = ("none", "demo_std")
 AGENT_ONLY_SCOPES = ("gw", "anchor", "rest")
@@ -194,6 +196,21 @@ class GWILConfig:
     # coupling that matches the demo's upright rest with a hanging pole; the pace stays free.
     # 0: off (the paper's).
     start_anchor: float = 0.0
+    # A curriculum over the demo's horizon: GW compares the first share f of the demo's compared
+    # steps with the first f of each episode's, f growing linearly from demo_curriculum_start at
+    # iteration 0 to 1 at iteration demo_curriculum. The steps after an episode's first f get no
+    # pseudo-reward and no critic target (their replay rows are masked), so SAC first learns to
+    # follow the start of the demo in a short horizon, then each stage asks for a little more of it
+    # in proportionally more steps. For a path that SAC follows part of the way and then stops (the
+    # maze). Evaluations always compare whole episodes with the whole demo. 0: off (the paper's).
+    demo_curriculum: int = 0
+    demo_curriculum_start: float = 0.25
+    # The standard normal draws behind SAC's sampled actions in training episodes: independent at
+    # every step ("white", SAC's), or correlated in time with a 1 / f power spectrum along each
+    # episode ("pink", Eberhard et al. 2023, `sac.powerlaw_noise`), so that an agent pushed one
+    # way keeps going that way for a while: it explores further from where its policy leads, as
+    # along a maze's next arm from a corner. The policy, its entropy and the losses are SAC's.
+    exploration_noise: str = "white"
     updates_per_iteration: int = 256
     warmup_iterations: int = 1  # iterations of uniform-random actions before learning
     replay_capacity: int = 1_000_000
@@ -212,6 +229,9 @@ class GWILConfig:
             raise ValueError(f"step_reward must be one of {STEP_REWARDS}, not {self.step_reward!r}")
         if self.feature_scale not in FEATURE_SCALES:
             raise ValueError(f"feature_scale must be one of {FEATURE_SCALES}, not {self.feature_scale!r}")
+        if self.exploration_noise not in EXPLORATION_NOISES:
+            raise ValueError(f"exploration_noise must be one of {tuple(EXPLORATION_NOISES)}, not "
+                             f"{self.exploration_noise!r}")
         if self.normalize not in ("buffer", "batch", "none"):
             raise ValueError(f"normalize must be 'buffer', 'batch' or 'none', not {self.normalize!r}")
         if self.center_rewards and self.normalize == "none":
@@ -249,6 +269,14 @@ class GWILConfig:
         for name in ("time_feature", "time_alignment", "start_anchor", "travel_feature", "rest_pose"):
             if not (math.isfinite(getattr(self, name)) and getattr(self, name) >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {getattr(self, name)!r}")
+        if int(self.demo_curriculum) != self.demo_curriculum or self.demo_curriculum < 0:
+            raise ValueError(f"demo_curriculum must be a whole number of iterations >= 0, got {self.demo_curriculum!r}")
+        if not 0 < self.demo_curriculum_start <= 1:
+            raise ValueError(f"demo_curriculum_start must lie in (0, 1], got {self.demo_curriculum_start!r}")
+        if self.demo_curriculum and math.ceil(self.demo_curriculum_start * compared) < 2:
+            raise ValueError(f"demo_curriculum_start {self.demo_curriculum_start} compares "
+                             f"{math.ceil(self.demo_curriculum_start * compared)} step of each episode at first: "
+                             "GW needs at least 2")
         if not math.isfinite(self.external_reward_weight):
             raise ValueError(f"external_reward_weight must be finite, got {self.external_reward_weight!r}")
         if self.gw_epsilon is not None and not self.gw_epsilon > 0:
@@ -481,6 +509,29 @@ def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Arra
     return jnp.hypot(C_a[:, :, 0], agent_only_offsets(cfg, env, ep, expert))
 
 
+def compared_share(cfg: GWILConfig, iteration: jax.Array) -> jax.Array:
+    """() the share f ∈ (0, 1] of the demo and of each episode that GW compares at `iteration`
+    under `demo_curriculum`: demo_curriculum_start at 0, growing linearly to 1."""
+    grown = jnp.minimum(jnp.asarray(iteration, jnp.float32) / max(cfg.demo_curriculum, 1), 1.0)
+    return cfg.demo_curriculum_start + (1.0 - cfg.demo_curriculum_start) * grown
+
+
+def first_steps(n: int, share: jax.Array) -> jax.Array:
+    """(n,) True on the first ceil(share × n) of n steps (all of them at share 1)."""
+    return jnp.arange(n) < jnp.ceil(share * n)
+
+
+def demo_prefix(cfg: GWILConfig, expert: ExpertSide, share: jax.Array) -> Tuple[jax.Array, jax.Array]:
+    """The demo's half of GW on its first `share` of compared steps: C_e (n, n), rescaled to max 1
+    over those steps under distance_scale "own" (as the agent's own distances are), and its
+    trajectory measure a (n,) over them, zero on the rest."""
+    keep = first_steps(expert.C_e.shape[0], share)
+    C_e = expert.C_e
+    if cfg.distance_scale == "own":
+        C_e = C_e / jnp.maximum(jnp.max(jnp.where(keep[:, None] & keep[None, :], C_e, 0.0)), 1e-12)
+    return C_e, trajectory_measure(keep, cfg.measure)
+
+
 def demo_at_rest(C_e: jax.Array, tolerance: float) -> jax.Array:
     """(n,) True on the demo's compared steps within `tolerance` of its last one (C_e (n, n))."""
     return C_e[:, -1] <= tolerance
@@ -512,10 +563,15 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
     obs_size = env.observation_size + int(cfg.observe_time)
     agent = sac.make_sac(obs_size, env.action_size, cfg.sac)
     # Both take each episode's linear cost L (T_E/k, T/k): the time-alignment term's, or None.
-    solve = jax.vmap(lambda C_a, b, L: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver, max_iters=cfg.solver_iters,
-                                                sinkhorn_iters=cfg.sinkhorn_iters, coarsen=cfg.gw_coarsen,
-                                                epsilon=cfg.gw_epsilon, starts=cfg.gw_starts, linear_cost=L))
-    rewards_of = jax.vmap(lambda C_a, plan, b, L: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b, linear_cost=L))
+    # Both also take the demo's half (C_e, a), shared by the episodes: the whole demo's, or under
+    # demo_curriculum its first steps' (`demo_prefix`).
+    solve = jax.vmap(lambda C_a, b, L, C_e, a: gw.solve(C_e, C_a, a=a, b=b, method=cfg.solver,
+                                                        max_iters=cfg.solver_iters, sinkhorn_iters=cfg.sinkhorn_iters,
+                                                        coarsen=cfg.gw_coarsen, epsilon=cfg.gw_epsilon,
+                                                        starts=cfg.gw_starts, linear_cost=L),
+                     in_axes=(0, 0, 0, None, None))
+    rewards_of = jax.vmap(lambda C_a, plan, b, L, C_e, a: gw.pseudo_rewards(C_e, C_a, plan, a=a, b=b, linear_cost=L),
+                          in_axes=(0, 0, 0, 0, None, None))
 
     def policy_obs(obs, t):
         """What SAC sees: obs (..., d_obs) at step t (an int, or steps broadcast against obs's
@@ -531,12 +587,18 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         """n fresh episodes of T steps; leaves (n, T, ...); `alive` marks steps before the end."""
         k_reset, k_steps = jax.random.split(key)
         first = split(jax.vmap(env.reset)(jax.random.split(k_reset, n)))
+        noise = None  # white: each step's policy draws its own
+        if cfg.exploration_noise != "white" and not deterministic:
+            # (T, n, d_act) the draws behind sampled actions, along each episode's time axis.
+            k_steps, k_noise = jax.random.split(k_steps)
+            noise = jnp.moveaxis(sac.powerlaw_noise(k_noise, (n, env.action_size, T),
+                                                    EXPLORATION_NOISES[cfg.exploration_noise]), -1, 0)
 
         def one_step(carry, xs):
             state, alive = carry
-            k, t = xs
+            k, t, draws = xs
             k_pol, k_rand = jax.random.split(k)
-            policy = agent.act(actor, policy_obs(state.obs, t), k_pol, deterministic=deterministic)
+            policy = agent.act(actor, policy_obs(state.obs, t), k_pol, deterministic=deterministic, noise=draws)
             action = jnp.where(random, jax.random.uniform(k_rand, policy.shape, minval=-1.0, maxval=1.0), policy)
             nxt = jax.vmap(env.step)(state, action)
             out = dict(obs=state.obs, action=action, next_obs=nxt.obs, reward=nxt.reward, done=nxt.done, alive=alive)
@@ -544,11 +606,12 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
                 out["speed"] = nxt.metrics["reward/speed"]
             return (nxt, alive * (1.0 - nxt.done)), out
 
-        _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), (jax.random.split(k_steps, T), jnp.arange(T)))
+        _, ep = jax.lax.scan(one_step, (first, jnp.ones(n)), (jax.random.split(k_steps, T), jnp.arange(T), noise))
         return split(jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), ep))
 
-    def fused_terms(ep, C_a, b):
-        """name → (n, T_E/k, T/k) weighted linear cost of each fused term the config turns on."""
+    def fused_terms(ep, C_a, b, C_e, a):
+        """name → (n, T_E/k, T/k) weighted linear cost of each fused term the config turns on, against
+        the demo's half (C_e, a)."""
         terms = {}
         if cfg.time_alignment > 0:
             terms["time_term"] = cfg.time_alignment * jax.vmap(lambda b_i: gw.time_alignment_cost(a, b_i))(b)
@@ -565,10 +628,10 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
                 lambda x_i, b_i: gw.feature_cost(demo_pose, x_i, a, b_i))(x_a, b)
         return terms
 
-    def pseudo_rewards(ep, C_a, b, L, out):
+    def pseudo_rewards(ep, C_a, b, L, out, C_e, a):
         """(n, T) pseudo-rewards of episodes `ep` from their GW solutions `out` (see `gw_rewards`)."""
         mask = b > 0  # the steps before each episode's end
-        r = rewards_of(C_a, out.coupling, b, L)  # (n, T/k), sums to -out.cost
+        r = rewards_of(C_a, out.coupling, b, L, C_e, a)  # (n, T/k), sums to -out.cost
         r = jnp.where(mask, r / jnp.where(mask, b, 1.0), 0.0)
         if cfg.step_reward == "episode":
             r = jnp.where(mask, -out.cost[:, None], 0.0)
@@ -581,14 +644,15 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         r = jnp.repeat(r, k, axis=1)[:, :T]
         return r * ep["alive"]
 
-    def solved_rewards(ep):
-        """`gw_rewards`, and each fused term's mean <L, θ> over the episodes (name → ())."""
+    def solved_rewards(ep, demo_half=(C_e, a)):
+        """`gw_rewards` against the demo's half (C_e, a), and each fused term's mean <L, θ> over the
+        episodes (name → ())."""
         C_a, b = agent_side(cfg, env, ep, expert)
-        terms = fused_terms(ep, C_a, b)
+        terms = fused_terms(ep, C_a, b, *demo_half)
         L = sum(terms.values()) if terms else None
-        out = solve(C_a, b, L)
+        out = solve(C_a, b, L, *demo_half)
         values = {name: jnp.sum(L_t * out.coupling, (1, 2)).mean() for name, L_t in terms.items()}
-        return pseudo_rewards(ep, C_a, b, L, out), out, values
+        return pseudo_rewards(ep, C_a, b, L, out, *demo_half), out, values
 
     def gw_rewards(ep):
         """Pseudo-rewards (n, T) and the GW solutions (`GWOutput`, leaves (n, ...)) of a batch of
@@ -619,8 +683,16 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
         key, k_roll, k_learn = jax.random.split(state.key, 3)
         warm = state.iteration < cfg.warmup_iterations
         ep = rollout(state.agent.actor, k_roll, cfg.num_envs, random=warm)
-        pseudo, out, fused = solved_rewards(ep)
-        alive = ep["alive"]
+        curriculum = {}
+        if cfg.demo_curriculum:  # GW, rewards and critic targets on the episodes' first steps only
+            share = compared_share(cfg, state.iteration)
+            compared = dict(ep, alive=ep["alive"] * first_steps(T, share))
+            pseudo, out, fused = solved_rewards(compared, demo_prefix(cfg, expert, share))
+            curriculum = {"compared_share": share}
+        else:
+            compared = ep
+            pseudo, out, fused = solved_rewards(ep)
+        alive = compared["alive"]
         moments = merge_moments(state.reward_moments, pseudo, alive)
         if cfg.normalize == "none":
             mean, std = 0.0, 1.0
@@ -635,16 +707,17 @@ def make_gwil(cfg: GWILConfig, demo: Demo, split_batch: Optional[Callable] = Non
             chex.assert_shape(bonus, alive.shape)  # a (n,) or scalar bonus would broadcast silently
             bonus = bonus * alive
             reward, extra = reward + bonus, {"extra_return": bonus.sum(1).mean()}
-        buffer = replay.insert(state.buffer, transitions(ep, reward))
+        buffer = replay.insert(state.buffer, transitions(compared, reward))
 
         agent_state, sac_metrics = sac_updates(agent, state.agent, buffer, k_learn, cfg.updates_per_iteration,
                                                cfg.sac.batch_size, enabled=~warm, split_batch=split_batch)
-        steps = state.env_steps + jnp.sum(alive).astype(jnp.int32)
+        steps = state.env_steps + jnp.sum(ep["alive"]).astype(jnp.int32)
         metrics = {
             "gw2": (out.cost - out.linear_term).mean(),
             "pseudo_return": pseudo.sum(1).mean(),
-            "true_return": (ep["reward"] * alive).sum(1).mean(),
-            "episode_length": alive.sum(1).mean(),
+            "true_return": (ep["reward"] * ep["alive"]).sum(1).mean(),
+            "episode_length": ep["alive"].sum(1).mean(),
+            **curriculum,
             "gw_marginal_error": out.marginal_error.max(),
             **fused,
             **extra,

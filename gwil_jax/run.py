@@ -33,8 +33,8 @@ import numpy as np
 import envs
 from gwil_jax import checkpoint, cli, demos, policy, sac, sharding, video
 from gwil_jax.evaluate import jitted_task, mjx_episode
-from gwil_jax.gwil import (AGENT_ONLY_SCOPES, FEATURE_SCALES, FUSED_TERMS, MEASURES, STEP_REWARDS, GWILConfig,
-                           make_gwil)
+from gwil_jax.gwil import (AGENT_ONLY_SCOPES, EXPLORATION_NOISES, FEATURE_SCALES, FUSED_TERMS, MEASURES, STEP_REWARDS,
+                           GWILConfig, make_gwil)
 
 PAIRS = {
     "pendulum_cartpole": ("pendulum_swingup", "cartpole_swingup"),
@@ -165,6 +165,15 @@ def parse(argv):
     p.add_argument("--start-anchor", type=float, metavar="W",
                    help="add W × a start anchor to each GW problem (fused GW: matching steps at different "
                         "distances from their own trajectory's first step costs; default 0: off)")
+    p.add_argument("--exploration-noise", choices=EXPLORATION_NOISES,
+                   help="the draws behind SAC's sampled actions in training episodes: independent per step (white, "
+                        "default) or correlated in time with a 1/f spectrum (pink, Eberhard et al. 2023)")
+    p.add_argument("--demo-curriculum", type=int, metavar="N",
+                   help="GW compares the first share of the demo and of each episode, growing linearly from "
+                        "--demo-curriculum-start to all of it over N iterations (the rest of each episode gets no "
+                        "reward; evaluations compare whole episodes; default 0: off)")
+    p.add_argument("--demo-curriculum-start", type=float, metavar="F",
+                   help="the share that --demo-curriculum starts from (default 0.25)")
     p.add_argument("--travel-feature", type=float, metavar="W",
                    help="the runners' distance travelled along x as one more GW feature of both trajectories: "
                         "the demo's travel spans W × its largest feature distance (cheetah_walker; default 0: off)")
@@ -249,6 +258,8 @@ def config_from(args) -> GWILConfig:
                         ("external_reward_weight", "external_reward_weight"), ("observe_time", "observe_time"),
                         ("time_feature", "time_feature"), ("time_alignment", "time_alignment"),
                         ("start_anchor", "start_anchor"), ("travel_feature", "travel_feature"),
+                        ("exploration_noise", "exploration_noise"), ("demo_curriculum", "demo_curriculum"),
+                        ("demo_curriculum_start", "demo_curriculum_start"),
                         ("gw_coarsen", "gw_coarsen"),
                         ("gw_epsilon", "gw_epsilon"), ("gw_starts", "gw_starts"), ("solver_iters", "solver_iters"),
                         ("sinkhorn_iters", "sinkhorn_iters")):

@@ -16,6 +16,7 @@ import flax
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from gwil_jax.replay import Transition
@@ -121,10 +122,37 @@ class SAC(NamedTuple):
     act: Callable[..., jax.Array]
 
 
-def _squashed_sample(mean, log_std, key):
-    """Reparameterised tanh-Gaussian sample and its log-probability (…,)."""
+def powerlaw_noise(key: jax.Array, shape: Tuple[int, ...], exponent: float = 1.0) -> jax.Array:
+    """Gaussian noise of `shape` (…, T) whose power spectrum along the last axis falls as
+    1 / f^exponent, with unit variance per entry in expectation: 0 is white noise, 1 pink.
+    Timmer & König's (1995) method, as the `colorednoise` package that Eberhard et al. (2023) draw
+    their pink exploration noise from (frequencies below 1 / T cut off to it), but scaled by the
+    exact variance (theirs leaves out the constant term's: 1.09 for pink at T = 300)."""
+    T = shape[-1]
+    f = np.fft.rfftfreq(T)
+    f[0] = 1.0 / T
+    scale = f ** (-exponent / 2.0)
+    # Each frequency's variance in the signal, × T²: 4 s² for a complex coefficient, 2 s² for the
+    # real ones (the constant term and, T even, the Nyquist frequency's).
+    power = 4.0 * scale**2
+    power[0] /= 2.0
+    if T % 2 == 0:
+        power[-1] /= 2.0
+    sigma = np.sqrt(np.sum(power)) / T
+    k_real, k_imag = jax.random.split(key)
+    real = jax.random.normal(k_real, (*shape[:-1], len(f))) * scale
+    imag = jax.random.normal(k_imag, (*shape[:-1], len(f))) * scale
+    real, imag = real.at[..., 0].multiply(np.sqrt(2.0)), imag.at[..., 0].set(0.0)
+    if T % 2 == 0:  # the Nyquist frequency's coefficient is real too
+        real, imag = real.at[..., -1].multiply(np.sqrt(2.0)), imag.at[..., -1].set(0.0)
+    return jnp.fft.irfft(real + 1j * imag, n=T, axis=-1) / sigma
+
+
+def _squashed_sample(mean, log_std, key, noise=None):
+    """Reparameterised tanh-Gaussian sample and its log-probability (…,); `noise` (…, d_act), if
+    given, is the standard normal draw to use instead of drawing one from `key`."""
     std = jnp.exp(log_std)
-    u = mean + std * jax.random.normal(key, mean.shape)
+    u = mean + std * (jax.random.normal(key, mean.shape) if noise is None else noise)
     log_prob = jnp.sum(-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * jnp.log(2 * jnp.pi), axis=-1)
     # log |d tanh(u)/du| = 2 (log 2 - u - softplus(-2u)), numerically stable.
     log_prob -= jnp.sum(2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u)), axis=-1)
@@ -145,12 +173,13 @@ def make_sac(obs_size: int, action_size: int, cfg: SACConfig = SACConfig()) -> S
         return SACState(actor_params, critic_params, critic_params, log_alpha, actor_tx.init(actor_params),
                         critic_tx.init(critic_params), alpha_tx.init(log_alpha), jnp.zeros((), jnp.int32))
 
-    def act(actor_params, obs, key=None, deterministic=False):
-        """obs (…, d_obs) → action (…, d_act) in [-1, 1]."""
+    def act(actor_params, obs, key=None, deterministic=False, noise=None):
+        """obs (…, d_obs) → action (…, d_act) in [-1, 1]; sampled with `key`, or with the standard
+        normal draws `noise` (…, d_act) if given (e.g. `powerlaw_noise`, correlated in time)."""
         mean, log_std = actor.apply(actor_params, obs)
         if deterministic:
             return jnp.tanh(mean)
-        return _squashed_sample(mean, log_std, key)[0]
+        return _squashed_sample(mean, log_std, key, noise)[0]
 
     def critic_loss(critic_params, state, batch, key):
         alpha = jnp.exp(state.log_alpha)

@@ -5,6 +5,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from brax.envs import training as brax_training
@@ -181,6 +182,36 @@ def test_reflected_maze_is_the_mirror_image(mazes):
     np.testing.assert_array_equal(done_a, done_b)
     assert float(a.metrics["reward/sparse"]) == 1.0 and float(a.reward) == 1.0
     assert float(a.metrics["reward/progress"]) > 0.95
+
+
+def test_maze_follows_mujocos_own_step_through_wall_contacts(mazes):
+    """The mazes have no dm_control counterpart: their reference is MuJoCo's C `mj_step` on the
+    same model. Pushed into the outer walls and the divider (contacts on most steps), MJX at the
+    mazes' settings stays within 1e-5 of it (measured 7.6e-7 and 4.9e-6)."""
+    pushes = [(-1, 0), (0, 1), (1, 0), (0, -1), (1, 1), (-1, -1)]
+    actions = np.concatenate([np.tile(np.array(p, np.float32), (80, 1)) for p in pushes])
+    for env in mazes:
+
+        @jax.jit
+        def positions(state):
+            def one(state, action):
+                state = env.step(state, action)
+                return state, state.pipeline_state.qpos
+
+            return jax.lax.scan(one, state, jnp.asarray(actions))[1]
+
+        mjx_qpos = np.asarray(positions(jax.jit(env.reset)(jax.random.PRNGKey(0))))
+        model = env.mj_model
+        data = mujoco.MjData(model)
+        data.qpos[:] = np.asarray(env.start)
+        c_qpos, contact_steps = [], 0
+        for action in actions:
+            data.ctrl[:] = action
+            mujoco.mj_step(model, data)
+            c_qpos.append(data.qpos.copy())
+            contact_steps += data.ncon > 0
+        assert contact_steps > len(actions) / 3, contact_steps
+        np.testing.assert_allclose(mjx_qpos, np.array(c_qpos), atol=1e-5)
 
 
 def test_maze_dense_reward_and_bad_reward_name():

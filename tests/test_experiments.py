@@ -100,9 +100,30 @@ def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
     never = [run for run in table.values() if run["first_eval_goal"] is None]
     assert never and all(run["first_training_goal"] is None for run in never)
     # And its tally of seeds at the goal in an evaluation, on the 2-core CPU and on GPUs (H100, H200).
-    for device, tally in (("-cpu-", (6, 119)), ("-h", (6, 110))):
+    for device, tally in (("-cpu-", (6, 125)), ("-h", (6, 114))):
         runs = [run for name, run in table.items() if name.startswith("gwil-maze_reflected" + device)]
         assert (sum(r["seeds_at_goal"] for r in runs), sum(r["seeds"] for r in runs)) == tally, device
+
+
+def test_maze_corners_counts_each_seed_once_and_reproduces_its_shipped_result(tmp_path):
+    corners = load_script("maze_corners")
+    np.testing.assert_allclose(corners.corners(), [0.52 / 1.48, 0.96 / 1.48], rtol=1e-5)
+
+    def row(furthest, final, goal):
+        return {"goal": goal, "max_progress": furthest, "final_progress": final, "final_position": [0.1, 0.2]}
+
+    first, second, out = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "out.json"
+    first.write_text(json.dumps({"rows": {"reflected maze expert demo": row(0.97, 0.97, True),
+                                          "run seed 0": row(0.36, 0.36, False)}}))
+    second.write_text(json.dumps({"rows": {"the same seed again": row(0.36, 0.36, False),
+                                           "run seed 1": row(0.97, 0.97, True), "run seed 2": row(0.5, 0.1, False)}}))
+    corners.main([str(first), str(second), "--out", str(out)])
+    table = json.loads(out.read_text())
+    assert (table["seeds"], table["missed"]) == (3, 2)
+    assert table["near_corners"] == {"furthest": [1, 0], "final": [1, 0]}
+    corners.main(["--out", str(out)])
+    with open(os.path.join(ROOT, "experiments", "results", "maze_corners.json")) as f:
+        assert json.loads(out.read_text()) == json.load(f)  # a maze_paths result shipped since would show here
 
 
 def test_objective_tracking_reproduces_its_shipped_result(tmp_path):

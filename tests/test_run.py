@@ -363,8 +363,9 @@ def pendulum_agent_config(n: int, T: int, **overrides) -> GWILConfig:
     pendulum as the agent too, since its iteration compiles in half the cartpole's time."""
     from gwil_jax import sac
 
-    return GWILConfig(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2, replay_capacity=100,
-                      updates_per_iteration=1, sac=sac.SACConfig(batch_size=8, hidden=(8,)), **overrides)
+    return GWILConfig(**{**dict(agent_env="pendulum_swingup", num_envs=n, episode_length=T, subsample=2,
+                                replay_capacity=100, updates_per_iteration=1,
+                                sac=sac.SACConfig(batch_size=8, hidden=(8,))), **overrides})
 
 
 def test_extra_reward_sees_the_buffer_before_the_iteration_and_is_added_to_what_is_inserted(demo_path):
@@ -545,6 +546,71 @@ def test_start_anchor_prices_a_copy_that_starts_elsewhere(demo_path):
     assert run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "4"])).start_anchor == 4.0
     with pytest.raises(cli.UsageError, match="start_anchor must be"):
         run.config_from(run.parse(["--pair", "pendulum_cartpole", "--start-anchor", "-1"]))
+
+def test_demo_curriculum_compares_the_first_share_of_the_demo_and_of_each_episode(demo_path):
+    """Under demo_curriculum the compared share grows linearly from its start to 1. An iteration
+    inserts its episodes' first share with pseudo-rewards and the rest with reward 0 and no critic
+    target (mask 0), and counts every env step. The demo's prefix, in its own max's units, is matched
+    by the same prefix of an isometric copy at GW² 0 (Theorem 1); the whole demo's units are not."""
+    from gwil_jax import gw
+    from gwil_jax.gwil import agent_side, compared_share, demo_prefix, expert_side, first_steps, make_gwil
+
+    n, T = 2, 12
+    cfg = pendulum_agent_config(n, T, demo_curriculum=2, demo_curriculum_start=0.5)
+    np.testing.assert_allclose([compared_share(cfg, i) for i in (0, 1, 2, 5)], [0.5, 0.75, 1.0, 1.0])
+    g = make_gwil(cfg, demos.load(demo_path))
+    step = jax.jit(g.iteration)
+    state, first = step(g.init(jax.random.PRNGKey(0)))
+    mask, reward = (np.asarray(x[: n * T]).reshape(n, T) for x in (state.buffer.data.mask, state.buffer.data.reward))
+    assert mask[:, : T // 2].all() and not mask[:, T // 2:].any()
+    assert np.all(reward[:, T // 2:] == 0) and np.all(reward[:, : T // 2] <= 0) and reward.min() < 0
+    assert float(first["compared_share"]) == 0.5 and int(state.env_steps) == n * T
+    for _ in range(2):
+        state, last = step(state)
+    assert float(last["compared_share"]) == 1.0 and np.asarray(state.buffer.data.mask[2 * n * T: 3 * n * T]).all()
+    plain = make_gwil(pendulum_agent_config(n, T), demos.load(demo_path))
+    assert "compared_share" not in jax.eval_shape(plain.iteration, state)[1]
+
+    demo, reflected, ep, whole = reflected_and_reversed(demo_path)  # distances in each one's own max
+    pendulum = envs.make("pendulum_swingup")
+    side = expert_side(whole, demo, pendulum)
+    cut = dict(ep, alive=ep["alive"] * first_steps(len(reflected), 0.25))
+    C_a, b = agent_side(whole, pendulum, cut, side)
+    C_e, a = demo_prefix(whole, side, 0.25)
+    assert int((a > 0).sum()) == int((b[0] > 0).sum()) == -(-len(reflected) // 4)
+    assert float(gw.solve(C_e, C_a[0], a=a, b=b[0]).cost) < 1e-5
+    assert float(gw.solve(side.C_e, C_a[0], a=a, b=b[0]).cost) > 1e-3
+    assert run.config_from(run.parse(["--pair", "maze_reflected", "--demo-curriculum", "150"])).demo_curriculum == 150
+    with pytest.raises(cli.UsageError, match="demo_curriculum_start must lie"):
+        run.config_from(run.parse(["--pair", "maze_reflected", "--demo-curriculum", "9",
+                                   "--demo-curriculum-start", "0"]))
+
+
+def test_pink_exploration_noise_correlates_training_actions_in_time_and_leaves_evaluation_alone(demo_path):
+    """exploration_noise "pink": the draws behind a training episode's sampled actions (what moves
+    them off the policy's mean) keep their direction from one step to the next, white ones do not;
+    the deterministic policy is the same under both."""
+    from gwil_jax import sac
+    from gwil_jax.gwil import make_gwil
+
+    lag1 = lambda z: float(np.mean(z[:, 1:] * z[:, :-1]) / np.mean(z * z))  # noqa: E731
+    draws, deterministic = {}, {}
+    for noise in ("white", "pink"):
+        cfg = pendulum_agent_config(8, 200, exploration_noise=noise, replay_capacity=1600)
+        g = make_gwil(cfg, demos.load(demo_path))
+        actor = g.init(jax.random.PRNGKey(0)).agent.actor
+        rollout = jax.jit(g.rollout, static_argnums=(2, 3))
+        ep = rollout(actor, jax.random.PRNGKey(1), 8, False)
+        mean, log_std = sac.Actor(1, cfg.sac.hidden).apply(actor, ep["obs"])
+        draws[noise] = np.asarray((jnp.arctanh(ep["action"]) - mean) / jnp.exp(log_std))[..., 0]
+        deterministic[noise] = np.asarray(rollout(actor, jax.random.PRNGKey(1), 8, True)["action"])
+    assert abs(lag1(draws["white"])) < 0.1 and lag1(draws["pink"]) > 0.6, {k: lag1(v) for k, v in draws.items()}
+    np.testing.assert_array_equal(deterministic["white"], deterministic["pink"])
+    pink = run.config_from(run.parse(["--pair", "maze_reflected", "--exploration-noise", "pink"]))
+    assert pink.exploration_noise == "pink"
+    with pytest.raises(ValueError, match="exploration_noise must be one of"):
+        GWILConfig(exploration_noise="blue")
+
 
 def test_obs_dims_leave_the_other_dimensions_out_of_gw(demo_path):
     """The demo's path with its angular velocity replaced scores GW² > 0 on every dimension and 0 on

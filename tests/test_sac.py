@@ -38,6 +38,28 @@ def test_squashed_gaussian_log_prob():
     assert float(jnp.max(jnp.abs(action))) < 1.0
 
 
+def test_powerlaw_noise_has_unit_variance_and_pink_noise_keeps_its_direction():
+    """White (exponent 0) and pink (1) noise along T steps, even and odd: unit variance and mean 0;
+    white draws are independent from one step to the next, pink ones are not."""
+    lag1 = lambda x: np.mean(x[:, 1:] * x[:, :-1]) / np.mean(x * x)  # noqa: E731
+    for T in (300, 301):
+        white, pink = (np.asarray(sac.powerlaw_noise(jax.random.PRNGKey(T), (2000, T), e)) for e in (0.0, 1.0))
+        for x in (white, pink):
+            assert abs(x.var() - 1.0) < 0.02 and abs(x.mean()) < 0.02, (x.var(), x.mean())
+        assert abs(lag1(white)) < 0.02 and lag1(pink) > 0.6, (lag1(white), lag1(pink))
+
+
+def test_act_with_given_draws_is_the_reparameterised_sample():
+    """act(..., noise=z) is tanh(mean + std z): z = 0 gives the deterministic action."""
+    agent = sac.make_sac(3, 2, sac.SACConfig(hidden=(8,)))
+    actor = agent.init(jax.random.PRNGKey(0)).actor
+    obs, z = jnp.ones((4, 3)), jax.random.normal(jax.random.PRNGKey(1), (4, 2))
+    mean, log_std = sac.Actor(2, (8,)).apply(actor, obs)
+    np.testing.assert_allclose(agent.act(actor, obs, noise=z), jnp.tanh(mean + jnp.exp(log_std) * z), rtol=1e-6)
+    np.testing.assert_allclose(agent.act(actor, obs, noise=jnp.zeros((4, 2))),
+                               agent.act(actor, obs, deterministic=True))
+
+
 def test_sac_updates_fit_a_fixed_batch():
     agent = sac.make_sac(3, 1, sac.SACConfig(hidden=(32, 32), critic_lr=1e-3))
     state = agent.init(jax.random.PRNGKey(0))
