@@ -924,12 +924,15 @@ def test_eval_objective_adds_each_fused_term_to_gw2_seed_by_seed():
                                   "pendulum_cartpole-h100-pole-demo-std-4096-updates-cart-x-rest-2-pose-3-seed-1"])
 def test_the_pairs_gpu_command_is_the_shipped_bar_run(name):
     """`--pair pendulum_cartpole --preset gpu --seeds 5 --minutes 10` (with the run's --seed) is the
-    config of the shipped H100 runs the README's results table reports against the bar."""
+    config of the shipped H100 runs the README's results table reports against the bar: every field
+    they wrote, and the defaults (the paper's behaviour) for fields added since."""
     with open(os.path.join(SHIPPED_POLICIES, name, "config.json")) as f:
         shipped = json.load(f)
     args = run.parse(["--pair", "pendulum_cartpole", "--preset", "gpu", "--seeds", "5", "--minutes", "10",
                       "--seed", str(shipped["seed"])])
-    assert json.loads(run.config_json(run.config_from(args), args)) == shipped
+    ours = json.loads(run.config_json(run.config_from(args), args))
+    assert {field: ours[field] for field in shipped} == shipped
+    assert cli.config_of(GWILConfig, shipped) == run.config_from(args)
 
 
 def test_sac_flags_override_the_preset_and_reject_bad_values():
