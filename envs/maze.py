@@ -80,7 +80,8 @@ class PointMassMaze(base.Task):
     episode_length = 1000
 
     # A sphere against boxes: 4 / 8 solver iterations follow MuJoCo's own step through the wall
-    # contacts (tests/test_envs.py), as MuJoCo's default 100 / 50 do, in fewer device loop turns.
+    # contacts (tests/test_envs.py), as MuJoCo's default 100 / 50 do, and the step is 2× faster
+    # (benchmarks/README.md).
     def __init__(self, reflected: bool = False, reward: str = "sparse",
                  settings: base.MJXSettings = base.FEW_ITERATIONS):
         if reward not in ("sparse", "dense"):
