@@ -511,8 +511,10 @@ def distances_from_start(cfg: GWILConfig, env: envs.Task, ep: Dict[str, jax.Arra
 
 def compared_share(cfg: GWILConfig, iteration: jax.Array) -> jax.Array:
     """() the share f ∈ (0, 1] of the demo and of each episode that GW compares at `iteration`
-    under `demo_curriculum`: demo_curriculum_start at 0, growing linearly to 1."""
-    grown = jnp.minimum(jnp.asarray(iteration, jnp.float32) / max(cfg.demo_curriculum, 1), 1.0)
+    under `demo_curriculum`: demo_curriculum_start at 0, growing linearly to 1; 1 without one."""
+    if cfg.demo_curriculum == 0:
+        return jnp.ones(())
+    grown = jnp.minimum(jnp.asarray(iteration, jnp.float32) / cfg.demo_curriculum, 1.0)
     return cfg.demo_curriculum_start + (1.0 - cfg.demo_curriculum_start) * grown
 
 

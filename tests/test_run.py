@@ -558,6 +558,7 @@ def test_demo_curriculum_compares_the_first_share_of_the_demo_and_of_each_episod
     n, T = 2, 12
     cfg = pendulum_agent_config(n, T, demo_curriculum=2, demo_curriculum_start=0.5)
     np.testing.assert_allclose([compared_share(cfg, i) for i in (0, 1, 2, 5)], [0.5, 0.75, 1.0, 1.0])
+    assert float(compared_share(pendulum_agent_config(n, T), 0)) == 1.0  # no curriculum: the whole of both
     g = make_gwil(cfg, demos.load(demo_path))
     step = jax.jit(g.iteration)
     state, first = step(g.init(jax.random.PRNGKey(0)))
