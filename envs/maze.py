@@ -13,6 +13,8 @@ Rewards: `sparse` = 1 on the step the goal is reached; `dense` = corridor progre
 
 from __future__ import annotations
 
+from typing import Callable, Optional
+
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -82,15 +84,18 @@ class PointMassMaze(base.Task):
     # A sphere against boxes: 4 / 8 solver iterations follow MuJoCo's own step through the wall
     # contacts (tests/test_envs.py), as MuJoCo's default 100 / 50 do, and the step is 2× faster
     # (benchmarks/README.md).
+    # `edit` changes the model before it compiles (`base.load_model`), e.g. frictionless contacts
+    # (experiments/maze_stalls.py).
     def __init__(self, reflected: bool = False, reward: str = "sparse",
-                 settings: base.MJXSettings = base.FEW_ITERATIONS):
+                 settings: base.MJXSettings = base.FEW_ITERATIONS,
+                 edit: Optional[Callable[[mujoco.MjSpec], None]] = None):
         if reward not in ("sparse", "dense"):
             raise ValueError(f"reward must be 'sparse' or 'dense', not {reward!r}")
         self.reflected, self.reward_kind = reflected, reward
         self.sign = -1.0 if reflected else 1.0
         # The reflection of states and actions, an isometry: diag(1, sign) on each (x, y) pair.
         self.reflection = jnp.array([1.0, self.sign], jnp.float32)
-        model = base.load_model(mujoco.MjSpec.from_string(_xml(self.sign)), settings)
+        model = base.load_model(mujoco.MjSpec.from_string(_xml(self.sign)), settings, edit)
         super().__init__(model, n_frames=1)
         self.start = jnp.array(START, jnp.float32) * self.reflection
         self.goal = jnp.array(GOAL, jnp.float32) * self.reflection

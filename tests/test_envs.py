@@ -184,13 +184,22 @@ def test_reflected_maze_is_the_mirror_image(mazes):
     assert float(a.metrics["reward/progress"]) > 0.95
 
 
+def _frictionless(spec):
+    for geom in spec.geoms:
+        geom.condim = 1
+
+
 def test_maze_follows_mujocos_own_step_through_wall_contacts(mazes):
     """The mazes have no dm_control counterpart: their reference is MuJoCo's C `mj_step` on the
     same model. Pushed into the outer walls and the divider (contacts on most steps), MJX at the
-    mazes' settings stays within 1e-5 of it (measured 7.6e-7 and 4.9e-6)."""
+    mazes' settings stays within 1e-5 of it (measured 7.6e-7 and 5.4e-6, mujoco 4.2), and so does
+    the reflected maze with frictionless contacts (`edit`, as experiments/maze_stalls.py builds
+    it: 1.7e-6)."""
     pushes = [(-1, 0), (0, 1), (1, 0), (0, -1), (1, 1), (-1, -1)]
     actions = np.concatenate([np.tile(np.array(p, np.float32), (80, 1)) for p in pushes])
-    for env in mazes:
+    # Without friction the diagonal pushes slide off along the walls: fewer steps in contact.
+    smooth = envs.make("point_mass_maze_reflected", edit=_frictionless)
+    for env, least_contact_steps in ((mazes[0], 160), (mazes[1], 160), (smooth, 80)):
 
         @jax.jit
         def positions(state):
@@ -210,7 +219,7 @@ def test_maze_follows_mujocos_own_step_through_wall_contacts(mazes):
             mujoco.mj_step(model, data)
             c_qpos.append(data.qpos.copy())
             contact_steps += data.ncon > 0
-        assert contact_steps > len(actions) / 3, contact_steps
+        assert contact_steps > least_contact_steps, contact_steps
         np.testing.assert_allclose(mjx_qpos, np.array(c_qpos), atol=1e-5)
 
 

@@ -126,6 +126,64 @@ def test_maze_corners_counts_each_seed_once_and_reproduces_its_shipped_result(tm
         assert json.loads(out.read_text()) == json.load(f)  # a maze_paths result shipped since would show here
 
 
+def test_maze_walls_hold_a_push_that_leans_on_them_and_frictionless_ones_let_it_slide():
+    """maze_stalls.py's reading of a still seed against a wall, in MuJoCo's own step: a push into
+    the left wall (0.9) and up along it (0.5) is held all but still by the walls' friction (1), and
+    slides up once contacts are frictionless; its classes and nearest wall agree."""
+    import mujoco
+
+    stalls = load_script("maze_stalls")
+    built = envs.make("point_mass_maze_reflected")
+    smooth = envs.make("point_mass_maze_reflected", edit=stalls.frictionless)
+    walls = [g for g in range(built.mj_model.ngeom) if built.mj_model.geom(g).name.startswith("wall")]
+    assert (built.mj_model.geom_condim[walls] == 3).all() and (smooth.mj_model.geom_condim == 1).all()
+    ends = {}
+    for name, task in (("built", built), ("smooth", smooth)):
+        model, data = task.mj_model, mujoco.MjData(task.mj_model)
+        data.qpos[:] = np.asarray(task.start)
+        positions, velocities = [], []
+        for _ in range(100):
+            data.ctrl[:] = (-0.9, 0.5)
+            mujoco.mj_step(model, data)
+            positions.append(data.qpos[:2].copy())
+            velocities.append(data.qvel[:2].copy())
+        last = slice(-stalls.LAST_STEPS, None)
+        ends[name] = (np.array(positions)[last], np.array(velocities)[last])
+        gap, normal = stalls.nearest_wall(model, ends[name][0][-1])
+        assert gap < stalls.WALL_GAP and np.allclose(normal, [1.0, 0.0], atol=1e-6), (name, gap, normal)
+    assert stalls.classify(built.mj_model, *ends["built"], reached=False) == "still against a wall"
+    assert np.ptp(ends["built"][0][:, 1]) < 2e-3  # soft contacts creep: 2.4 mm/s
+    assert stalls.classify(smooth.mj_model, *ends["smooth"], reached=False) == "moving"
+    assert np.ptp(ends["smooth"][0][:, 1]) > 0.05  # up the wall at about 0.5 × 0.3 m/s
+    assert stalls.classify(built.mj_model, *ends["built"], reached=True) == "goal"
+    away = np.tile([[0.2, 0.25]], (stalls.LAST_STEPS, 1))  # the reflected maze's crossing, clear of walls
+    assert stalls.classify(built.mj_model, away, np.zeros_like(away), reached=False) == "still in free space"
+
+
+def test_maze_stalls_reproduces_its_shipped_rows_and_counts(tmp_path):
+    """One shipped run's two seeds (one still against the top wall, one moving) as the shipped
+    result has them, and the shipped counts are those of its rows."""
+    stalls = load_script("maze_stalls")
+    out = tmp_path / "stalls.json"
+    stalls.main(["--policy", os.path.join(ROOT, "experiments", "policies", "maze_reflected-cpu-pair-settings-seeds0-1"),
+                 "--out", str(out)])
+    with open(os.path.join(ROOT, "experiments", "results", "maze_stalls.json")) as f:
+        shipped = json.load(f)
+    got = json.loads(out.read_text())["rows"]
+    assert len(got) == 2
+    for name, row in got.items():
+        for side, summary in row.items():
+            want = shipped["rows"][name][side]
+            assert summary["class"] == want["class"] and summary["goal_step_in_task_episode"] is None
+            assert summary.keys() == want.keys()
+            for k in summary.keys() - {"class", "goal_step_in_task_episode"}:
+                np.testing.assert_allclose(summary[k], want[k], rtol=1e-3, atol=1e-4, err_msg=f"{name} {side} {k}")
+    assert [r["as built"]["class"] for r in got.values()] == ["still against a wall", "moving"]
+    for side, counts in shipped["counts"].items():
+        assert counts == {c: sum(r[side]["class"] == c for r in shipped["rows"].values()) for c in stalls.CLASSES}
+    assert sum(shipped["counts"]["as built"].values()) == shipped["seeds"] == len(shipped["rows"])
+
+
 def test_objective_tracking_reproduces_its_shipped_result(tmp_path):
     out = tmp_path / "tracking.json"
     load_script("objective_tracking").main(["--out", str(out)])

@@ -1,0 +1,178 @@
+"""How do the maze's seeds that miss the goal end, and do the walls' friction hold them there?
+
+Stop 77 read the seeds that stop at the U's corners as point masses pushing into the wall ahead and
+standing still. This rolls out the deterministic policy of every seed of every shipped
+`maze_reflected` run (`experiments/policies/maze_reflected-*`, or each `--policy` run directory) in
+our MJX `point_mass_maze_reflected` for the task's 1000 steps, and sorts each seed by how it is at
+its run's horizon (300 steps for the pair), over the horizon's last `LAST_STEPS` steps:
+
+- "goal": the goal reached within the horizon;
+- "still against a wall": mean speed below `STILL_SPEED`, within `WALL_GAP` of a wall. MuJoCo's
+  default friction (1) holds a push whose component along the wall is smaller than the one into
+  it; `push_into` and `push_along` are the last action's two components for the nearest wall;
+- "still in free space": as slow, away from the walls;
+- "moving": faster, the goal not reached.
+
+Each row also has the step at which the goal is reached in the task's 1000-step episode, and the
+same seed rolled out with frictionless contacts (every geom's `condim` 1: walls push back and
+never hold), which asks whether friction is what keeps the seeds from the goal.
+
+    python experiments/maze_stalls.py                 # every shipped maze_reflected run
+    python experiments/maze_stalls.py --policy runs/maze-2026...
+
+Prints the counts and writes JSON (default experiments/results/maze_stalls.json).
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import sys
+
+import jax
+import mujoco
+import numpy as np
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import envs  # noqa: E402
+from envs import maze  # noqa: E402
+from gwil_jax import cli, policy  # noqa: E402
+from gwil_jax.evaluate import action_at  # noqa: E402
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TASK = "point_mass_maze_reflected"
+STILL_SPEED = 0.02  # m/s; the point mass's top speed is gear / damping = 0.3 m/s
+WALL_GAP = 2e-3  # m between the point mass's surface and a wall
+LAST_STEPS = 20
+CLASSES = ("goal", "still against a wall", "still in free space", "moving")
+
+
+def frictionless(spec: mujoco.MjSpec) -> None:
+    """Every contact frictionless: a geom pair's condim is the larger of the two geoms'."""
+    for geom in spec.geoms:
+        geom.condim = 1
+
+
+def nearest_wall(model: mujoco.MjModel, position: np.ndarray):
+    """(gap in m, unit normal out of that wall towards the point mass) for the wall boxes
+    (geoms `wall*`) nearest to the point mass at `position` (2,)."""
+    radius = float(model.geom_size[model.geom("pointmass").id][0])
+    best = (np.inf, np.zeros(2))
+    for g in range(model.ngeom):
+        if not model.geom(g).name.startswith("wall"):
+            continue
+        centre, half = model.geom_pos[g][:2], model.geom_size[g][:2]
+        offset = position - np.clip(position, centre - half, centre + half)
+        distance = float(np.linalg.norm(offset))
+        if distance - radius < best[0]:
+            best = (distance - radius, offset / max(distance, 1e-12))
+    return best
+
+
+def classify(model: mujoco.MjModel, positions: np.ndarray, velocities: np.ndarray, reached: bool) -> str:
+    """One of `CLASSES` for the last steps' positions and velocities (k, 2) of an episode."""
+    if reached:
+        return "goal"
+    if np.linalg.norm(velocities, axis=1).mean() >= STILL_SPEED:
+        return "moving"
+    gap, _ = nearest_wall(model, positions[-1])
+    return "still against a wall" if gap < WALL_GAP else "still in free space"
+
+
+def episode(task, reset, step, act, steps: int) -> dict:
+    """The deterministic policy's episode in `task` (jitted reset and step) for up to `steps`:
+    positions, velocities (T, 2) and actions (T, 2) after each step, and the step (1-based) that
+    reached the goal, or None."""
+    state, rows, goal_step = reset(jax.random.PRNGKey(0)), [], None
+    for t in range(steps):
+        action = np.asarray(action_at(act, np.asarray(state.obs), t))
+        state = step(state, action)
+        obs, done = jax.device_get((state.obs, state.done))  # obs = (velocity, position, goal)
+        rows.append((obs[2:4], obs[:2], action))
+        if done:
+            goal_step = t + 1
+            break
+    positions, velocities, actions = (np.array(x, np.float64) for x in zip(*rows))
+    return {"positions": positions, "velocities": velocities, "actions": actions, "goal_step": goal_step}
+
+
+def summary(task, ep: dict, horizon: int) -> dict:
+    """A row of the table for one episode, read at its run's `horizon`."""
+    reached = ep["goal_step"] is not None and ep["goal_step"] <= horizon
+    end = min(horizon, len(ep["positions"]))
+    last = slice(max(end - LAST_STEPS, 0), end)
+    progress = np.asarray(jax.vmap(lambda p: maze.corridor_progress(p, task.waypoints))(ep["positions"][:end]))
+    kind = classify(task.mj_model, ep["positions"][last], ep["velocities"][last], reached)
+    row = {"class": kind, "furthest": float(progress.max()), "final": float(progress[-1]),
+           "final_position": [round(float(v), 4) for v in ep["positions"][end - 1]],
+           "final_speed": float(np.linalg.norm(ep["velocities"][last], axis=1).mean()),
+           "goal_step_in_task_episode": ep["goal_step"]}
+    if kind == "still against a wall":
+        _, normal = nearest_wall(task.mj_model, ep["positions"][end - 1])
+        action = ep["actions"][end - 1]
+        into = float(-action @ normal)
+        row.update(push_into=into, push_along=float(np.linalg.norm(action + into * normal)))
+    return row
+
+
+def run_dirs(given: list) -> list:
+    """The run directories to read: `given`, or every shipped maze_reflected run's."""
+    if given:
+        return given
+    found = sorted(glob.glob(os.path.join(ROOT, "experiments", "policies", "maze_reflected-*")))
+    return [d for d in found if os.path.isfile(os.path.join(d, "config.json"))]
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--policy", action="append", default=[], help="a gwil_jax.run directory (repeatable; "
+                   "default: every experiments/policies/maze_reflected-* run)")
+    p.add_argument("--out", type=cli.output_file, default=os.path.join("experiments", "results", "maze_stalls.json"))
+    args = p.parse_args(argv)
+    tasks = {"as built": envs.make(TASK), "frictionless": envs.make(TASK, edit=frictionless)}
+    jitted = {name: (jax.jit(t.reset), jax.jit(t.step)) for name, t in tasks.items()}
+    rows = {}
+    for run_dir in run_dirs(args.policy):
+        with open(os.path.join(run_dir, "config.json")) as f:
+            cfg = json.load(f)
+        if cfg["agent_env"] != TASK:
+            p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
+        for s in range(cfg["seeds"]):
+            act = policy.load(run_dir, s)
+            row = {}
+            for name, task in tasks.items():
+                ep = episode(task, *jitted[name], act, task.episode_length)
+                row[name] = summary(task, ep, cfg["episode_length"])
+            rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = row
+    built = [r["as built"] for r in rows.values()]
+    smooth = [r["frictionless"] for r in rows.values()]
+    counts = {name: {c: sum(r["class"] == c for r in side) for c in CLASSES}
+              for name, side in (("as built", built), ("frictionless", smooth))}
+    result = {
+        "seeds": len(rows), "counts": counts,
+        "goal_in_task_episode": {"as built": sum(r["goal_step_in_task_episode"] is not None for r in built),
+                                 "frictionless": sum(r["goal_step_in_task_episode"] is not None for r in smooth)},
+        # Of the seeds that miss the goal as built: how many go more than 0.05 of the corridor
+        # further, or less far, without friction.
+        "frictionless_further": sum(f["furthest"] > b["furthest"] + 0.05 for b, f in zip(built, smooth)
+                                    if b["class"] != "goal"),
+        "frictionless_less_far": sum(f["furthest"] < b["furthest"] - 0.05 for b, f in zip(built, smooth)
+                                     if b["class"] != "goal"),
+        "rows": rows, "device": jax.devices()[0].device_kind,
+    }
+    print(f"{len(rows)} seeds, at their run's horizon  " + "  ".join(f"{c:>20s}" for c in CLASSES))
+    for name, c in counts.items():
+        print(f"{name:36s}" + "  ".join(f"{c[k]:20d}" for k in CLASSES))
+    print(f"goal within the task's 1000 steps: {result['goal_in_task_episode']}; without friction, of the seeds "
+          f"that miss it, {result['frictionless_further']} go > 0.05 further and {result['frictionless_less_far']} "
+          "less far")
+    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
+    with open(args.out, "w") as f:
+        json.dump(result, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
