@@ -136,6 +136,8 @@ def main(argv=None):
     jitted = {name: (jax.jit(t.reset), jax.jit(t.step)) for name, t in tasks.items()}
     rows = {}
     for run_dir in run_dirs(args.policy):
+        if not os.path.isfile(os.path.join(run_dir, "config.json")):
+            p.error(f"{run_dir} has no config.json: is it a gwil_jax.run directory?")
         with open(os.path.join(run_dir, "config.json")) as f:
             cfg = json.load(f)
         if cfg["agent_env"] != TASK:
