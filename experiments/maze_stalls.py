@@ -11,7 +11,10 @@ its run's horizon (300 steps for the pair), over the horizon's last `LAST_STEPS`
   default friction (1) holds a push whose component along the wall is smaller than the one into
   it; `push_into` and `push_along` are the last action's two components for the nearest wall;
 - "still in free space": as slow, away from the walls;
-- "moving": faster, the goal not reached.
+- "moving": faster, the goal not reached. `recent_progress`, `recent_path` and `recent_extent` say
+  what the horizon's last `RECENT_STEPS` steps did: corridor progress made, metres travelled, and
+  the furthest they went from their mean position (a seed going round in one place travels far
+  and makes no progress).
 
 Each row also has the step at which the goal is reached in the task's 1000-step episode, and the
 same seed rolled out with frictionless contacts (every geom's `condim` 1: walls push back and
@@ -47,6 +50,7 @@ TASK = "point_mass_maze_reflected"
 STILL_SPEED = 0.02  # m/s; the point mass's top speed is gear / damping = 0.3 m/s
 WALL_GAP = 2e-3  # m between the point mass's surface and a wall
 LAST_STEPS = 20
+RECENT_STEPS = 100
 CLASSES = ("goal", "still against a wall", "still in free space", "moving")
 
 
@@ -106,9 +110,15 @@ def summary(task, ep: dict, horizon: int) -> dict:
     last = slice(max(end - LAST_STEPS, 0), end)
     progress = np.asarray(jax.vmap(lambda p: maze.corridor_progress(p, task.waypoints))(ep["positions"][:end]))
     kind = classify(task.mj_model, ep["positions"][last], ep["velocities"][last], reached)
+    recent = ep["positions"][max(end - RECENT_STEPS, 0):end]
     row = {"class": kind, "furthest": float(progress.max()), "final": float(progress[-1]),
            "final_position": [round(float(v), 4) for v in ep["positions"][end - 1]],
            "final_speed": float(np.linalg.norm(ep["velocities"][last], axis=1).mean()),
+           # What the horizon's last RECENT_STEPS steps did: progress made along the corridor, the
+           # distance travelled (m), and how far from their mean position they went (m).
+           "recent_progress": float(progress[-1] - progress[max(end - RECENT_STEPS, 0)]),
+           "recent_path": float(np.linalg.norm(np.diff(recent, axis=0), axis=1).sum()),
+           "recent_extent": float(np.linalg.norm(recent - recent.mean(0), axis=1).max()),
            "goal_step_in_task_episode": ep["goal_step"]}
     if kind == "still against a wall":
         _, normal = nearest_wall(task.mj_model, ep["positions"][end - 1])
