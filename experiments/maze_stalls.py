@@ -43,7 +43,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import envs  # noqa: E402
 from envs import maze  # noqa: E402
 from gwil_jax import cli, policy  # noqa: E402
-from gwil_jax.evaluate import action_at  # noqa: E402
+from gwil_jax.evaluate import Episode, task_episode  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TASK = "point_mass_maze_reflected"
@@ -86,43 +86,29 @@ def classify(model: mujoco.MjModel, positions: np.ndarray, velocities: np.ndarra
     return "still against a wall" if gap < WALL_GAP else "still in free space"
 
 
-def episode(task, reset, step, act, steps: int) -> dict:
-    """The deterministic policy's episode in `task` (jitted reset and step) for up to `steps`:
-    positions, velocities (T, 2) and actions (T, 2) after each step, and the step (1-based) that
-    reached the goal, or None."""
-    state, rows, goal_step = reset(jax.random.PRNGKey(0)), [], None
-    for t in range(steps):
-        action = np.asarray(action_at(act, np.asarray(state.obs), t))
-        state = step(state, action)
-        obs, done = jax.device_get((state.obs, state.done))  # obs = (velocity, position, goal)
-        rows.append((obs[2:4], obs[:2], action))
-        if done:
-            goal_step = t + 1
-            break
-    positions, velocities, actions = (np.array(x, np.float64) for x in zip(*rows))
-    return {"positions": positions, "velocities": velocities, "actions": actions, "goal_step": goal_step}
-
-
-def summary(task, ep: dict, horizon: int) -> dict:
-    """A row of the table for one episode, read at its run's `horizon`."""
-    reached = ep["goal_step"] is not None and ep["goal_step"] <= horizon
-    end = min(horizon, len(ep["positions"]))
+def summary(task, ep: Episode, horizon: int) -> dict:
+    """A row of the table for one episode (`evaluate.task_episode`: the states each step acted in),
+    read at its run's `horizon`."""
+    goal_step = len(ep.reward) if ep.total > 0 else None  # the goal ends the episode, paying 1
+    reached = goal_step is not None and goal_step <= horizon
+    positions, velocities = ep.obs[:, 2:4].astype(np.float64), ep.obs[:, :2].astype(np.float64)
+    end = min(horizon, len(positions))
     last = slice(max(end - LAST_STEPS, 0), end)
-    progress = np.asarray(jax.vmap(lambda p: maze.corridor_progress(p, task.waypoints))(ep["positions"][:end]))
-    kind = classify(task.mj_model, ep["positions"][last], ep["velocities"][last], reached)
-    recent = ep["positions"][max(end - RECENT_STEPS, 0):end]
+    progress = np.asarray(jax.vmap(lambda p: maze.corridor_progress(p, task.waypoints))(positions[:end]))
+    kind = classify(task.mj_model, positions[last], velocities[last], reached)
+    recent = positions[max(end - RECENT_STEPS, 0):end]
     row = {"class": kind, "furthest": float(progress.max()), "final": float(progress[-1]),
-           "final_position": [round(float(v), 4) for v in ep["positions"][end - 1]],
-           "final_speed": float(np.linalg.norm(ep["velocities"][last], axis=1).mean()),
+           "final_position": [round(float(v), 4) for v in positions[end - 1]],
+           "final_speed": float(np.linalg.norm(velocities[last], axis=1).mean()),
            # What the horizon's last RECENT_STEPS steps did: progress made along the corridor, the
            # distance travelled (m), and how far from their mean position they went (m).
            "recent_progress": float(progress[-1] - progress[max(end - RECENT_STEPS, 0)]),
            "recent_path": float(np.linalg.norm(np.diff(recent, axis=0), axis=1).sum()),
            "recent_extent": float(np.linalg.norm(recent - recent.mean(0), axis=1).max()),
-           "goal_step_in_task_episode": ep["goal_step"]}
+           "goal_step_in_task_episode": goal_step}
     if kind == "still against a wall":
-        _, normal = nearest_wall(task.mj_model, ep["positions"][end - 1])
-        action = ep["actions"][end - 1]
+        _, normal = nearest_wall(task.mj_model, positions[end - 1])
+        action = ep.action[end - 1].astype(np.float64)
         into = float(-action @ normal)
         row.update(push_into=into, push_along=float(np.linalg.norm(action + into * normal)))
     return row
@@ -143,7 +129,7 @@ def main(argv=None):
     p.add_argument("--out", type=cli.output_file, default=os.path.join("experiments", "results", "maze_stalls.json"))
     args = p.parse_args(argv)
     tasks = {"as built": envs.make(TASK), "frictionless": envs.make(TASK, edit=frictionless)}
-    jitted = {name: (jax.jit(t.reset), jax.jit(t.step)) for name, t in tasks.items()}
+    jitted = {name: (t, jax.jit(t.reset), jax.jit(t.step)) for name, t in tasks.items()}
     rows = {}
     for run_dir in run_dirs(args.policy):
         if not os.path.isfile(os.path.join(run_dir, "config.json")):
@@ -156,7 +142,7 @@ def main(argv=None):
             act = policy.load(run_dir, s)
             row = {}
             for name, task in tasks.items():
-                ep = episode(task, *jitted[name], act, task.episode_length)
+                ep = task_episode(act, jitted[name], jax.random.PRNGKey(0), action_repeat=act.action_repeat)
                 row[name] = summary(task, ep, cfg["episode_length"])
             rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = row
     built = [r["as built"] for r in rows.values()]

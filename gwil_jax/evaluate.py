@@ -60,7 +60,13 @@ def mjx_episode(act, env_name: str, key, max_steps: Optional[int] = None, action
     """One episode of a NumPy policy in our MJX task `env_name`, until the task ends it or
     `max_steps` task steps (default: the task's episode length); each action is held for
     `action_repeat` steps."""
-    env, reset, step = jitted_task(env_name)
+    return task_episode(act, jitted_task(env_name), key, max_steps, action_repeat)
+
+
+def task_episode(act, jitted, key, max_steps: Optional[int] = None, action_repeat: int = 1) -> Episode:
+    """`mjx_episode` in `jitted` = (task, jit(reset), jit(step)), as `jitted_task` gives them: for
+    a task built other than by its registry name (e.g. `envs.make(name, edit=...)`)."""
+    env, reset, step = jitted
     state, rows = reset(key), []
     for t in range(max_steps or env.episode_length):
         qpos, obs = np.asarray(state.pipeline_state.qpos), np.asarray(state.obs)
