@@ -373,9 +373,9 @@ def write_config(run_dir: str, config_json: str) -> None:
 def use_compile_cache() -> Optional[str]:
     """Keep compiled programs on disk across runs (jax's persistent compilation cache), in
     `$XDG_CACHE_HOME/gwil_jax/jax` (default `~/.cache/...`) unless `JAX_COMPILATION_CACHE_DIR` is
-    set (empty: no cache). A second run of the same config then skips most of its compile (CPU
-    preset: the first iteration 24.3 s -> 9.9 s). Only takes effect before the process's first
-    compile. Returns the directory, or None."""
+    set (empty: no cache). A second run of the same config then skips most of its compile (the
+    README's command on 2 CPU cores: the first iteration 59 s -> 35 s). Only takes effect before the
+    process's first compile. Returns the directory, or None."""
     if "JAX_COMPILATION_CACHE_DIR" in os.environ:
         return os.environ["JAX_COMPILATION_CACHE_DIR"] or None
     import jax
