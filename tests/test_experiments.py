@@ -126,6 +126,35 @@ def test_maze_corners_counts_each_seed_once_and_reproduces_its_shipped_result(tm
         assert json.loads(out.read_text()) == json.load(f)  # a maze_paths result shipped since would show here
 
 
+def test_maze_objective_rank_ranks_seeds_by_gw2_against_progress_and_reproduces_its_shipped_result(tmp_path):
+    rank = load_script("maze_objective_rank")
+
+    def log(name, gw2_per_seed, last_eval=2, iterations=2):
+        rows = [{"iteration": i, **({"eval/gw2_per_seed": gw2_per_seed} if i == last_eval else {})}
+                for i in range(1, iterations + 1)]
+        path = tmp_path / f"gwil-{name}.jsonl"
+        path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+        return str(path)
+
+    progress, goal = [0.1, 0.9, 0.5, 0.0], [False, True, False, False]
+    paths = tmp_path / "paths.json"
+    paths.write_text(json.dumps({"rows": {f"four seed {s}": {"max_progress": p, "goal": g}
+                                          for s, (p, g) in enumerate(zip(progress, goal))}}))
+    logs = [log("four", [0.3, 0.1, 0.2, 0.4]), log("two", [0.1, 0.2]),
+            log("four-stale", [0.3, 0.1, 0.2, 0.4], last_eval=1), log("unmeasured", [0.3, 0.1, 0.2, 0.4])]
+    out = tmp_path / "rank.json"
+    rank.main([*logs, "--paths", str(paths), "--out", str(out)])
+    table = json.loads(out.read_text())
+    assert table["gwil-four.jsonl"] == {"seeds": 4, "iteration": 2, "spearman": pytest.approx(-1.0),
+                                        "seed_by_objective": 1, "its_progress": 0.9, "its_progress_rank": 1,
+                                        "it_reaches_goal": True, "seeds_at_goal": 1}
+    assert [table[f"gwil-{n}.jsonl"]["skipped"] for n in ("two", "four-stale", "unmeasured")] == [
+        "2 seed(s)", "last evaluation at iteration 1, the final policy's is 2", "no maze_paths rows for its seeds"]
+    rank.main(["--out", str(out)])
+    with open(os.path.join(ROOT, "experiments", "results", "maze_objective_rank.json")) as f:
+        assert json.loads(out.read_text()) == json.load(f)  # a maze log or paths result shipped since would show
+
+
 def test_maze_walls_hold_a_push_that_leans_on_them_and_frictionless_ones_let_it_slide():
     """maze_stalls.py's reading of a still seed against a wall, in MuJoCo's own step: a push into
     the left wall (0.9) and up along it (0.5) is held all but still by the walls' friction (1), and
