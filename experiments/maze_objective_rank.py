@@ -28,6 +28,7 @@ from scipy import stats
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
+from experiments.loop import read_logs, write_result  # noqa: E402
 from gwil_jax import cli  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -44,11 +45,10 @@ def path_rows(paths) -> dict:
     return rows
 
 
-def rank(log: str, rows: dict, min_seeds: int) -> dict:
-    """One run's ranking, or {"skipped": why}."""
-    run = os.path.basename(log)[len("gwil-"):-len(".jsonl")]
-    with open(log) as f:
-        metrics = [json.loads(line) for line in f if line.strip()]
+def rank(log_name: str, metrics: list, rows: dict, min_seeds: int) -> dict:
+    """The ranking of the run whose log `log_name` (gwil-<run directory>.jsonl) holds the metrics
+    rows `metrics`, by the `maze_paths.py` rows `rows`; or {"skipped": why}."""
+    run = os.path.basename(log_name)[len("gwil-"):-len(".jsonl")]
     evals = [r for r in metrics if "eval/gw2_per_seed" in r]
     if not evals:
         return {"skipped": "no per-seed evaluation GW²"}
@@ -80,12 +80,10 @@ def main(argv=None):
     p.add_argument("--out", type=cli.output_file,
                    default=os.path.join(EXPERIMENTS, "results", "maze_objective_rank.json"))
     args = p.parse_args(argv)
-    logs = args.logs or sorted(glob.glob(os.path.join(EXPERIMENTS, "logs", "gwil-maze_reflected-*.jsonl")))
-    for log in logs:
-        if not os.path.isfile(log):
-            p.error(f"no such log: {log}")
+    shipped = sorted(glob.glob(os.path.join(EXPERIMENTS, "logs", "gwil-maze_reflected-*.jsonl")))
+    logs = read_logs(p, args.logs or shipped)
     rows = path_rows(args.paths or sorted(glob.glob(os.path.join(EXPERIMENTS, "results", "maze_paths*.json"))))
-    result = {os.path.basename(log): rank(log, rows, args.min_seeds) for log in logs}
+    result = {name: rank(name, metrics, rows, args.min_seeds) for name, metrics in logs.items()}
     ranked = {name: r for name, r in result.items() if "skipped" not in r}
     if not ranked:
         p.error(f"none of the {len(logs)} log(s) could be ranked")
@@ -99,9 +97,7 @@ def main(argv=None):
     print(f"{len(ranked)} runs ranked ({len(result) - len(ranked)} skipped): Spearman median {np.median(rho):+.2f} "
           f"({min(rho):+.2f} to {max(rho):+.2f}); the lowest-GW² seed goes furthest in {top}, "
           f"reaches the goal in {sum(r['it_reaches_goal'] for r in ranked.values())}")
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
-    print(f"wrote {args.out}")
+    write_result(args.out, result)
 
 
 if __name__ == "__main__":
