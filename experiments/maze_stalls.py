@@ -42,6 +42,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import envs  # noqa: E402
 from envs import maze  # noqa: E402
+from experiments.loop import write_result  # noqa: E402
 from gwil_jax import cli, policy  # noqa: E402
 from gwil_jax.evaluate import Episode, task_episode  # noqa: E402
 
@@ -128,8 +129,8 @@ def main(argv=None):
                    "default: every experiments/policies/maze_reflected-* run)")
     p.add_argument("--out", type=cli.output_file, default=os.path.join("experiments", "results", "maze_stalls.json"))
     args = p.parse_args(argv)
-    tasks = {"as built": envs.make(TASK), "frictionless": envs.make(TASK, edit=frictionless)}
-    jitted = {name: (t, jax.jit(t.reset), jax.jit(t.step)) for name, t in tasks.items()}
+    tasks = {name: (t, jax.jit(t.reset), jax.jit(t.step))  # as `evaluate.task_episode` takes them
+             for name, t in (("as built", envs.make(TASK)), ("frictionless", envs.make(TASK, edit=frictionless)))}
     rows = {}
     for run_dir in run_dirs(args.policy):
         if not os.path.isfile(os.path.join(run_dir, "config.json")):
@@ -141,9 +142,9 @@ def main(argv=None):
         for s in range(cfg["seeds"]):
             act = policy.load(run_dir, s)
             row = {}
-            for name, task in tasks.items():
-                ep = task_episode(act, jitted[name], jax.random.PRNGKey(0), action_repeat=act.action_repeat)
-                row[name] = summary(task, ep, cfg["episode_length"])
+            for name, jitted in tasks.items():
+                ep = task_episode(act, jitted, jax.random.PRNGKey(0), action_repeat=act.action_repeat)
+                row[name] = summary(jitted[0], ep, cfg["episode_length"])
             rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = row
     built = [r["as built"] for r in rows.values()]
     smooth = [r["frictionless"] for r in rows.values()]
@@ -167,9 +168,7 @@ def main(argv=None):
     print(f"goal within the task's 1000 steps: {result['goal_in_task_episode']}; without friction, of the seeds "
           f"that miss it, {result['frictionless_further']} go > 0.05 further and {result['frictionless_less_far']} "
           "less far")
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as f:
-        json.dump(result, f, indent=1)
+    write_result(args.out, result)
 
 
 if __name__ == "__main__":
