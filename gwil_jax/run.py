@@ -475,7 +475,10 @@ def run(args) -> dict:
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         first_eval = pool.submit(evaluate, state, eval_keys(1))  # `state` bound now: the loop rebinds it
         pool.shutdown(wait=False)  # the thread ends with this one evaluation
-    eval_seconds = 0.0
+    # What the next pass is expected to cost: 0 until each program has run once in this process,
+    # since its first run includes its compile (a budget of a few minutes would otherwise end
+    # after one iteration whose compile took half of it).
+    eval_seconds, evaluated_here = 0.0, False
     last_eval = next((r for r in reversed(rows) if "eval/true_return" in r), {})
     with cli.StopRequest() as stop:
         for i in bar:
@@ -485,7 +488,8 @@ def run(args) -> dict:
             done = i + 1
             row = train_fields(state, metrics, time.time() - t0, time.time() - t_iter)
             # Ctrl-C ends the run as a spent budget does: this iteration is evaluated and saved.
-            out_of_time = stop.requested or cli.out_of_time(row["seconds"], row["iteration_seconds"] + eval_seconds,
+            iteration_seconds = row["iteration_seconds"] if i > start else 0.0
+            out_of_time = stop.requested or cli.out_of_time(row["seconds"], iteration_seconds + eval_seconds,
                                                             args.minutes)
             if done % args.eval_every == 0 or done == cfg.num_iterations or done == 1 or out_of_time:
                 t_eval = time.time()
@@ -493,7 +497,8 @@ def run(args) -> dict:
                     ev = jax.device_get(first_eval.result())
                 else:
                     ev = jax.device_get(evaluate(state, eval_keys(done)))
-                eval_seconds = time.time() - t_eval if done > 1 else 0.0  # the first includes its compile
+                eval_seconds = time.time() - t_eval if evaluated_here and done > 1 else 0.0
+                evaluated_here = True
                 row.update(eval_fields(ev))
                 last_eval = row
                 best = kept_best(best, row, state.agent.actor)

@@ -40,7 +40,7 @@ def tiny(demo_path, run_dir, *extra):
             "--eval-every", "2", "--checkpoint-every", "2", "--seeds", "2", "--run-dir", str(run_dir), *extra]
 
 
-def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_after_iteration):
+def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_after_iteration, monkeypatch):
     run_dir = tmp_path / "run"
     summary = run.main(tiny(demo_path, run_dir, "--iterations", "2"))
     assert summary["iterations"] == 2 and summary["env_steps"] == 2 * 2 * 4 * 60
@@ -143,8 +143,14 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     assert [json.loads(line)["iteration"] for line in open(early / "metrics.jsonl")] == [1]
     # --no-checkpoint-replay writes all but the replay buffer; resumed, the buffer refills from empty.
     # A checkpoint that lacks leaves marked required (by default, all) is refused.
+    # Under --minutes each process's first iteration includes its compile, so it does not count as
+    # the next pass's expected time: that would end a short budget after one iteration.
     light = tmp_path / "light"
+    next_passes, budget_check = [], cli.out_of_time
+    monkeypatch.setattr(cli, "out_of_time", lambda elapsed, next_pass, minutes: next_passes.append(next_pass)
+                        or budget_check(elapsed, next_pass, minutes))
     run.main(tiny(demo_path, light, "--iterations", "2", "--no-checkpoint-replay", "--minutes", "60", "--no-video"))
+    assert next_passes[0] == 0.0 and next_passes[1] > 0.0 and len(next_passes) == 2
     like = run.compiled(cfg, demo_path, 2, None)[2](run.seed_keys(0, 2))
     mgr = checkpoint.manager(str(light / "checkpoints"))
     with pytest.raises(checkpoint.CheckpointError, match="lacks"):
@@ -152,6 +158,7 @@ def test_main_job_runs_logs_and_resumes(demo_path, tmp_path, capsys, ctrl_c_afte
     capsys.readouterr()
     run.main(tiny(demo_path, light, "--iterations", "3", "--resume", "--checkpoint-replay", "--no-video"))
     assert "the checkpoint holds no replay buffer" in capsys.readouterr().err
+    assert next_passes[2:] == [0.0]  # the resumed process compiles again
     rows = [json.loads(line) for line in open(light / "metrics.jsonl")]
     assert [r["iteration"] for r in rows] == [1, 2, 3] and np.isfinite(rows[-1]["sac/critic_loss"])
     # A resume keeps the run's budget, and may change what its checkpoints hold: iteration 3's has
