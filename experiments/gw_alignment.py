@@ -35,6 +35,9 @@ variant it also reports the correlation, over the demo's compared steps, between
 observation dimension 0 and the coupling's average of the agent's dimension 1 (for the pendulum and
 the cartpole, the pole's height zz: +1 where the coupling matches upright with upright, −1 where it
 matches the demo's upright rest with a hanging pole, a mirror image of the demo).
+`--start-anchor W` ranks by the main job's objective under its `--start-anchor W` instead: GW² plus
+W × the anchor term (each step's distance from its own trajectory's first step, compared across the
+matched steps), which charges a maze path that turns back towards its start.
 Writes JSON (default experiments/results/gw_alignment_<pair>.json).
 """
 
@@ -164,6 +167,8 @@ def main(argv=None):
                    help="the main job's --solver (the paper's code defaults to entropic, epsilon 5e-3)")
     p.add_argument("--gw-epsilon", type=float, help="the main job's --gw-epsilon (default: the solver's)")
     p.add_argument("--time-feature", type=float, default=0.0, help="the main job's --time-feature")
+    p.add_argument("--start-anchor", type=float, default=0.0,
+                   help="the main job's --start-anchor: each candidate's objective is then GW² plus the anchor term")
     p.add_argument("--agent-obs-dims", type=cli.index_tuple, help="agent observation dimensions to compare, "
                    "e.g. 1,2,4 (default: all)")
     p.add_argument("--expert-obs-dims", type=cli.index_tuple, help="demo observation dimensions to compare, "
@@ -172,6 +177,8 @@ def main(argv=None):
                    "demo's observation dimension E and the agent's dimension A as the coupling matches them")
     p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
+    if args.restarts and args.start_anchor:
+        p.error("--restarts solves GW² alone, without the --start-anchor term")
     if args.coupled_dims is not None and len(args.coupled_dims) != 2:
         p.error(f"--coupled-dims takes two dimensions, E,A; got {len(args.coupled_dims)}")
     expert_env, agent_env = run.PAIRS[args.pair]
@@ -192,7 +199,7 @@ def main(argv=None):
         cfg = GWILConfig(expert_env=expert_env, agent_env=agent_env, subsample=args.subsample,
                          state_only=state_only, measure=measure, distance_scale=args.distance_scale,
                          episode_length=length, gw_starts=args.gw_starts, solver=args.solver,
-                         gw_epsilon=args.gw_epsilon, time_feature=args.time_feature,
+                         gw_epsilon=args.gw_epsilon, time_feature=args.time_feature, start_anchor=args.start_anchor,
                          expert_obs_dims=args.expert_obs_dims, agent_obs_dims=args.agent_obs_dims)
         try:
             g = make_gwil(cfg, demo)
@@ -215,7 +222,8 @@ def main(argv=None):
                 table[name][f"{col} restarts"] = lowest_over_starts(
                     side.C_e, side.a, C_a[np.ix_(keep, keep)], b[keep], args.restarts, np.random.default_rng(args.seed))
     cols = [f"{m}/{'state' if s else 'state-action'}" for m, s in variants]
-    print(f"GW² ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
+    objective = f"GW² + {args.start_anchor:g} × start anchor" if args.start_anchor else "GW²"
+    print(f"{objective} ({args.solver} solver) to the {expert_env} demo ({len(demo.obs)} steps) of {length}-step "
           f"episodes, every {args.subsample}th step, distances scaled by the {args.distance_scale} max, "
           f"obs dims compared: expert {args.expert_obs_dims or 'all'}, agent {args.agent_obs_dims or 'all'}; "
           "lowest per column *")
@@ -243,7 +251,8 @@ def main(argv=None):
                    "distance_scale": args.distance_scale, "gw_starts": args.gw_starts, "restarts": args.restarts,
                    "solver": args.solver, "gw_epsilon": args.gw_epsilon, "agent_obs_dims": args.agent_obs_dims,
                    "expert_obs_dims": args.expert_obs_dims,
-                   "time_feature": args.time_feature, "coupled_dims": args.coupled_dims,
+                   "time_feature": args.time_feature, "start_anchor": args.start_anchor,
+                   "coupled_dims": args.coupled_dims,
                    "table": table, "aligned": aligned, "device": jax.devices()[0].device_kind}, f, indent=1)
 
 

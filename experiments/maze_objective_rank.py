@@ -12,7 +12,19 @@ whether it reaches the goal. Runs without such rows are listed as skipped, with 
 
     python experiments/maze_objective_rank.py
 
-Prints a table and writes JSON (default experiments/results/maze_objective_rank.json).
+`--alignment FILE …` ranks across runs instead, by an objective the seeds were not all trained on:
+every seed that a `gw_alignment.py` JSON scores (its `--column`, default the pair's `ramp/state`) and
+a `maze_paths.py` row places, pooled over all their runs. For each file: the Spearman ρ between the
+seeds' objective and their furthest progress, how many score below the agent domain's own expert,
+where the seeds that reach the goal rank, and how far the 10 lowest get. `gw_alignment.py
+--start-anchor W` gives the files that ask whether the main job's start anchor ranks paths that turn
+back or stop short below those that arrive.
+
+    python experiments/maze_objective_rank.py --alignment \
+        experiments/results/gw_alignment_maze_reflected_start_anchor_{0,1,4}.json
+
+Prints a table and writes JSON (default experiments/results/maze_objective_rank.json, with
+`--alignment` …/maze_objective_rank_pooled.json).
 """
 
 from __future__ import annotations
@@ -71,18 +83,57 @@ def rank(log_name: str, metrics: list, rows: dict, min_seeds: int) -> dict:
             "seeds_at_goal": int(sum(rows[name]["goal"] for name in names))}
 
 
+AGENT_EXPERT = "agent-domain expert demo"  # gw_alignment.AGENT_EXPERT, its row of the agent task's own demo
+
+
+def pooled_rank(table: dict, column: str, rows: dict) -> dict:
+    """Every seed of `table` (a `gw_alignment.py` JSON's table: candidate → column → objective)
+    that `rows` (`maze_paths.py` rows) places, pooled: how its objective in `column` ranks their
+    furthest progress (1 = the lowest objective)."""
+    seeds = [name for name in table if " seed " in name and name in rows]
+    if not seeds or column not in table[seeds[0]]:
+        raise ValueError(f"no seed with a maze_paths row and a {column!r} objective")
+    objective = np.array([table[name][column] for name in seeds])
+    progress = np.array([rows[name]["max_progress"] for name in seeds])
+    goal = np.array([bool(rows[name]["goal"]) for name in seeds])
+    ranks = stats.rankdata(objective, method="min").astype(int)
+    own = table.get(AGENT_EXPERT, {}).get(column)
+    return {"column": column, "seeds": len(seeds), "spearman": float(stats.spearmanr(objective, progress).statistic),
+            "seeds_at_goal": int(goal.sum()), "goal_seed_ranks": sorted(ranks[goal].tolist()),
+            "seeds_below_agent_expert": None if own is None else int(np.sum(objective < own)),
+            "furthest_of_lowest_10": progress[np.argsort(objective, kind="stable")[:10]].tolist()}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("logs", nargs="*", help="maze metrics.jsonl logs named gwil-<run directory>.jsonl "
                                            "(default: every shipped maze_reflected log)")
     p.add_argument("--paths", nargs="*", help="maze_paths.py JSON files (default: all in experiments/results)")
     p.add_argument("--min-seeds", type=cli.positive_int, default=4, help="the fewest seeds a ranking needs")
-    p.add_argument("--out", type=cli.output_file,
-                   default=os.path.join(EXPERIMENTS, "results", "maze_objective_rank.json"))
+    p.add_argument("--alignment", nargs="+", metavar="FILE",
+                   help="gw_alignment.py JSON files: rank every seed they score, pooled across runs")
+    p.add_argument("--column", default="ramp/state", help="with --alignment: the objective's column")
+    p.add_argument("--out", type=cli.output_file)
     args = p.parse_args(argv)
+    rows = path_rows(args.paths or sorted(glob.glob(os.path.join(EXPERIMENTS, "results", "maze_paths*.json"))))
+    if args.alignment:
+        if args.logs:
+            p.error("--alignment ranks the seeds its files score, not logs")
+        pooled = {}
+        for path in args.alignment:
+            try:
+                with open(path) as f:
+                    pooled[os.path.basename(path)] = pooled_rank(json.load(f)["table"], args.column, rows)
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                p.error(f"{path}: {e}")
+        print(f"{'gw_alignment result':58s} seeds  Spearman  below the own expert  goal seeds' ranks")
+        for name, r in pooled.items():
+            print(f"{name[:58]:58s} {r['seeds']:5d}  {r['spearman']:+8.2f}  {str(r['seeds_below_agent_expert']):>20s}  "
+                  f"{r['goal_seed_ranks']}")
+        write_result(args.out or os.path.join(EXPERIMENTS, "results", "maze_objective_rank_pooled.json"), pooled)
+        return
     shipped = sorted(glob.glob(os.path.join(EXPERIMENTS, "logs", "gwil-maze_reflected-*.jsonl")))
     logs = read_logs(p, args.logs or shipped)
-    rows = path_rows(args.paths or sorted(glob.glob(os.path.join(EXPERIMENTS, "results", "maze_paths*.json"))))
     result = {name: rank(name, metrics, rows, args.min_seeds) for name, metrics in logs.items()}
     ranked = {name: r for name, r in result.items() if "skipped" not in r}
     if not ranked:
@@ -97,7 +148,7 @@ def main(argv=None):
     print(f"{len(ranked)} runs ranked ({len(result) - len(ranked)} skipped): Spearman median {np.median(rho):+.2f} "
           f"({min(rho):+.2f} to {max(rho):+.2f}); the lowest-GW² seed goes furthest in {top}, "
           f"reaches the goal in {sum(r['it_reaches_goal'] for r in ranked.values())}")
-    write_result(args.out, result)
+    write_result(args.out or os.path.join(EXPERIMENTS, "results", "maze_objective_rank.json"), result)
 
 
 if __name__ == "__main__":

@@ -100,7 +100,7 @@ def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
     never = [run for run in table.values() if run["first_eval_goal"] is None]
     assert never and all(run["first_training_goal"] is None for run in never)
     # And its tally of seeds at the goal in an evaluation, on the 2-core CPU and on GPUs (H100, H200).
-    for device, tally in (("-cpu-", (6, 125)), ("-h", (8, 178))):
+    for device, tally in (("-cpu-", (6, 127)), ("-h", (9, 210))):
         runs = [run for name, run in table.items() if name.startswith("gwil-maze_reflected" + device)]
         assert (sum(r["seeds_at_goal"] for r in runs), sum(r["seeds"] for r in runs)) == tally, device
 
@@ -153,6 +153,17 @@ def test_maze_objective_rank_ranks_seeds_by_gw2_against_progress_and_reproduces_
     rank.main(["--out", str(out)])
     with open(os.path.join(ROOT, "experiments", "results", "maze_objective_rank.json")) as f:
         assert json.loads(out.read_text()) == json.load(f)  # a maze log or paths result shipped since would show
+    # --alignment pools the seeds a gw_alignment.py table scores across runs, beside the own expert's score.
+    alignment = tmp_path / "alignment.json"
+    scores = {f"four seed {s}": {"ramp/state": v} for s, v in enumerate([0.3, 0.1, 0.2, 0.4])}
+    alignment.write_text(json.dumps({"table": {**scores, "unplaced seed 0": {"ramp/state": 0.0},
+                                               rank.AGENT_EXPERT: {"ramp/state": 0.25}}}))
+    rank.main(["--alignment", str(alignment), "--paths", str(paths), "--out", str(out)])
+    assert json.loads(out.read_text())["alignment.json"] == {
+        "column": "ramp/state", "seeds": 4, "spearman": pytest.approx(-1.0), "seeds_at_goal": 1,
+        "goal_seed_ranks": [1], "seeds_below_agent_expert": 2, "furthest_of_lowest_10": [0.9, 0.5, 0.1, 0.0]}
+    with pytest.raises(SystemExit):
+        rank.main(["--alignment", str(alignment), "--paths", str(paths), "--column", "mixed/state", "--out", str(out)])
 
 
 def test_maze_walls_hold_a_push_that_leans_on_them_and_frictionless_ones_let_it_slide():
