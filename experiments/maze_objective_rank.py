@@ -12,13 +12,13 @@ whether it reaches the goal. Runs without such rows are listed as skipped, with 
 
     python experiments/maze_objective_rank.py
 
-`--alignment FILE …` ranks across runs instead, by an objective the seeds were not all trained on:
-every seed that a `gw_alignment.py` JSON scores (its `--column`, default the pair's `ramp/state`) and
-a `maze_paths.py` row places, pooled over all their runs. For each file: the Spearman ρ between the
-seeds' objective and their furthest progress, how many score below the agent domain's own expert,
-where the seeds that reach the goal rank, and how far the 10 lowest get. `gw_alignment.py
---start-anchor W` gives the files that ask whether the main job's start anchor ranks paths that turn
-back or stop short below those that arrive.
+`--alignment FILE …` ranks across runs instead, by the objective that a `gw_alignment.py` JSON
+scores the seeds under (its `--column`, default the pair's `ramp/state`; not necessarily what each
+was trained on): every seed that the file scores and a `maze_paths.py` row places, pooled over all
+their runs. For each file: the Spearman ρ between the seeds' objective and their furthest progress,
+how many score below the agent domain's own expert, where the seeds that reach the goal rank, and
+how far the 10 lowest get. `gw_alignment.py --start-anchor W` gives the files that ask whether the
+main job's start anchor ranks paths that turn back or stop short below those that arrive.
 
     python experiments/maze_objective_rank.py --alignment \
         experiments/results/gw_alignment_maze_reflected_start_anchor_{0,1,4}.json

@@ -497,7 +497,7 @@ def run(args) -> dict:
                     ev = jax.device_get(first_eval.result())
                 else:
                     ev = jax.device_get(evaluate(state, eval_keys(done)))
-                eval_seconds = time.time() - t_eval if evaluated_here and done > 1 else 0.0
+                eval_seconds = time.time() - t_eval if evaluated_here else 0.0
                 evaluated_here = True
                 row.update(eval_fields(ev))
                 last_eval = row

@@ -2,6 +2,7 @@
 physics their conclusions rest on holds."""
 
 import argparse
+import glob
 import importlib.util
 import json
 import os
@@ -164,6 +165,11 @@ def test_maze_objective_rank_ranks_seeds_by_gw2_against_progress_and_reproduces_
         "goal_seed_ranks": [1], "seeds_below_agent_expert": 2, "furthest_of_lowest_10": [0.9, 0.5, 0.1, 0.0]}
     with pytest.raises(SystemExit):
         rank.main(["--alignment", str(alignment), "--paths", str(paths), "--column", "mixed/state", "--out", str(out)])
+    results = os.path.join(ROOT, "experiments", "results")
+    anchored = sorted(glob.glob(os.path.join(results, "gw_alignment_maze_reflected_start_anchor_*.json")))
+    rank.main(["--alignment", *anchored, "--out", str(out)])
+    with open(os.path.join(results, "maze_objective_rank_pooled.json")) as f:
+        assert json.loads(out.read_text()) == json.load(f)
 
 
 def test_maze_walls_hold_a_push_that_leans_on_them_and_frictionless_ones_let_it_slide():
