@@ -27,7 +27,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 from gw_alignment import as_episode  # noqa: E402
 
-from gwil_jax import cli, demos, policy  # noqa: E402
+from experiments.loop import run_policies  # noqa: E402
+from gwil_jax import cli, demos  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import GWILConfig, make_gwil  # noqa: E402
 
@@ -51,9 +52,9 @@ def main(argv=None):
         gw2[scale] = jax.jit(lambda ep, g=make_gwil(cfg, demo): g.gw_rewards(ep)[1].cost[0])
     score = lambda obs, action: {s: float(f(as_episode(obs, action, length))) for s, f in gw2.items()}  # noqa: E731
     table = {"cartpole expert demo": score(expert.obs, expert.action)}
-    seeds = json.load(open(os.path.join(args.policy, "config.json")))["seeds"]
-    for seed in range(seeds):
-        ep = mjx_episode(policy.load(args.policy, seed), "cartpole_swingup", jax.random.PRNGKey(0), length)
+    _, acts = run_policies(p, args.policy, "cartpole_swingup")
+    for seed, act in enumerate(acts):
+        ep = mjx_episode(act, "cartpole_swingup", jax.random.PRNGKey(0), length)
         for k in (float(x) for x in args.stretch.split(",")):
             obs = ep.obs.copy()
             obs[:, [CART_X, CART_V]] *= k

@@ -56,7 +56,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 import envs  # noqa: E402
-from gwil_jax import cli, demos, policy, run  # noqa: E402
+from experiments.loop import seed_policies  # noqa: E402
+from gwil_jax import cli, demos, run  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 from gwil_jax.gwil import MEASURES, GWILConfig, agent_side, expert_side, make_gwil  # noqa: E402
 
@@ -103,9 +104,8 @@ def candidates(agent_env: str, policy_dirs, seed: int, length: int, expert_env: 
     scripted.update({"zero actions": lambda obs: np.zeros(env.action_size, np.float32),
                      "random actions": lambda obs: rng.uniform(-1, 1, env.action_size).astype(np.float32)})
     for run_dir in policy_dirs:
-        seeds = json.load(open(os.path.join(run_dir, "config.json")))["seeds"]
-        for s in range(seeds):
-            scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = policy.load(run_dir, s)
+        for s, act in enumerate(seed_policies(run_dir)[1]):
+            scripted[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = act
     rewards = {}
     for name, act in scripted.items():
         ep = mjx_episode(act, agent_env, key, length)

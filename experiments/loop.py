@@ -12,7 +12,7 @@ import dataclasses
 import json
 import os
 import time
-from typing import Callable, Optional
+from typing import Callable, Optional, Tuple
 
 import jax
 import numpy as np
@@ -45,6 +45,28 @@ def read_logs(parser, paths: list) -> dict:
             parser.error(f"{path} holds no gwil_jax.run metrics rows")
         logs[name if names.count(name) == 1 else path] = rows
     return logs
+
+
+def seed_policies(run_dir: str) -> Tuple[dict, list]:
+    """(config.json's fields, the deterministic policy of each seed: `gwil_jax.policy.load`'s) of a
+    `gwil_jax.run` directory, or of a `gwil_jax.train_expert` one (one seed); FileNotFoundError or
+    ValueError, one line saying why, for a directory that is not such a run."""
+    first = policy.load(run_dir)  # reads config.json and the policies, and says what is wrong with them
+    with open(os.path.join(run_dir, "config.json")) as f:
+        cfg = json.load(f)
+    return cfg, [first] + [policy.load(run_dir, s) for s in range(1, int(cfg.get("seeds", 1)))]
+
+
+def run_policies(parser, run_dir: str, task: Optional[str] = None) -> Tuple[dict, list]:
+    """`seed_policies(run_dir)`; a directory that is not a run, or (with `task`) whose agent acts
+    in another task, ends in `parser.error`: one line, exit 2."""
+    try:
+        cfg, acts = seed_policies(run_dir)
+    except (OSError, ValueError) as e:
+        parser.error(str(e))
+    if task is not None and acts[0].env_name != task:
+        parser.error(f"{run_dir} trained {acts[0].env_name}, not {task}")
+    return cfg, acts
 
 
 def write_result(path: str, table: dict) -> None:

@@ -31,7 +31,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import envs  # noqa: E402
 from envs import maze  # noqa: E402
-from gwil_jax import cli, demos, policy  # noqa: E402
+from experiments.loop import run_policies  # noqa: E402
+from gwil_jax import cli, demos  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 
 TASK = "point_mass_maze_reflected"
@@ -73,12 +74,10 @@ def main(argv=None):
     if len(set(map(os.path.realpath, args.policy))) < len(args.policy):
         p.error("a --policy directory is given twice")
     for run_dir, name in zip(args.policy, run_names(args.policy)):
-        cfg = json.load(open(os.path.join(run_dir, "config.json")))
-        if cfg["agent_env"] != TASK:
-            p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
+        cfg, acts = run_policies(p, run_dir, TASK)
         horizon = cfg["episode_length"]
-        for s in range(cfg["seeds"]):
-            ep = mjx_episode(policy.load(run_dir, s), TASK, jax.random.PRNGKey(0), task.episode_length)
+        for s, act in enumerate(acts):
+            ep = mjx_episode(act, TASK, jax.random.PRNGKey(0), task.episode_length)
             arrived = ep.total > 0  # the goal ends the episode, in the task's episode length
             row = path_summary(task, ep.qpos[:horizon, :2], reached=arrived and len(ep.reward) <= horizon)
             row["goal_step_in_task_episode"] = len(ep.reward) if arrived else None

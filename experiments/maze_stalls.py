@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import sys
 
@@ -42,8 +41,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import envs  # noqa: E402
 from envs import maze  # noqa: E402
-from experiments.loop import write_result  # noqa: E402
-from gwil_jax import cli, policy  # noqa: E402
+from experiments.loop import run_policies, write_result  # noqa: E402
+from gwil_jax import cli  # noqa: E402
 from gwil_jax.evaluate import Episode, task_episode  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -133,14 +132,8 @@ def main(argv=None):
              for name, t in (("as built", envs.make(TASK)), ("frictionless", envs.make(TASK, edit=frictionless)))}
     rows = {}
     for run_dir in run_dirs(args.policy):
-        if not os.path.isfile(os.path.join(run_dir, "config.json")):
-            p.error(f"{run_dir} has no config.json: is it a gwil_jax.run directory?")
-        with open(os.path.join(run_dir, "config.json")) as f:
-            cfg = json.load(f)
-        if cfg["agent_env"] != TASK:
-            p.error(f"{run_dir} trained {cfg['agent_env']}, not {TASK}")
-        for s in range(cfg["seeds"]):
-            act = policy.load(run_dir, s)
+        cfg, acts = run_policies(p, run_dir, TASK)
+        for s, act in enumerate(acts):
             row = {}
             for name, jitted in tasks.items():
                 ep = task_episode(act, jitted, jax.random.PRNGKey(0), action_repeat=act.action_repeat)

@@ -18,7 +18,6 @@ Prints a table and writes JSON (default experiments/results/reward_terms_cartpol
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -27,8 +26,8 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from experiments.loop import write_result  # noqa: E402
-from gwil_jax import cli, policy  # noqa: E402
+from experiments.loop import run_policies, write_result  # noqa: E402
+from gwil_jax import cli  # noqa: E402
 from gwil_jax.evaluate import Episode, mjx_episode  # noqa: E402
 
 TASK = "cartpole_swingup"
@@ -65,14 +64,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     rows = {}
     for run_dir in args.policy:
-        try:
-            acts = [policy.load(run_dir, 0)]
-        except (OSError, ValueError) as e:
-            p.error(str(e))
+        _, acts = run_policies(p, run_dir)
         if (acts[0].observation_size, acts[0].action_size) != (5, 1):  # a cartpole, of any of its tasks
             p.error(f"{run_dir} acts in {acts[0].env_name}, whose spaces are not {TASK}'s")
-        with open(os.path.join(run_dir, "config.json")) as f:
-            acts += [policy.load(run_dir, s) for s in range(1, json.load(f).get("seeds", 1))]
         for s, act in enumerate(acts):
             ep = mjx_episode(act, TASK, jax.random.PRNGKey(args.seed), action_repeat=act.action_repeat)
             rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = breakdown(ep)

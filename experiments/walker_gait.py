@@ -27,7 +27,8 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from envs.walker import Walker  # noqa: E402
-from gwil_jax import cli, demos, policy  # noqa: E402
+from experiments.loop import run_policies  # noqa: E402
+from gwil_jax import cli, demos  # noqa: E402
 from gwil_jax.evaluate import mjx_episode  # noqa: E402
 
 # Indices into walker_walk's observation. The torso's xx orientation is the cosine of its pitch
@@ -54,11 +55,9 @@ def main(argv=None):
     d = demos.load(demos.shipped("walker_walk"))
     rows = {"walker expert demo": gait(d.obs, float(d.reward.sum()))}
     for run_dir in args.policy:
-        cfg = json.load(open(os.path.join(run_dir, "config.json")))
-        if cfg["agent_env"] != "walker_walk":
-            p.error(f"{run_dir} trained {cfg['agent_env']}, not walker_walk")
-        for s in range(cfg["seeds"]):
-            ep = mjx_episode(policy.load(run_dir, s), "walker_walk", jax.random.PRNGKey(args.seed))
+        _, acts = run_policies(p, run_dir, "walker_walk")
+        for s, act in enumerate(acts):
+            ep = mjx_episode(act, "walker_walk", jax.random.PRNGKey(args.seed))
             rows[f"{os.path.basename(os.path.normpath(run_dir))} seed {s}"] = gait(ep.obs, ep.total)
     print(f"{'walker':44s} {'return':>7s} {'torso m':>8s} {'min':>6s} {'upright':>8s} {'vx m/s':>8s} "
           f"{'2nd half':>9s} {'legs rad/s':>11s}")
