@@ -275,6 +275,18 @@ def test_read_logs_keeps_two_runs_of_the_same_file_name_and_refuses_a_file_that_
         read_logs(argparse.ArgumentParser(), [str(tmp_path / "notes.jsonl")])
 
 
+def test_run_policies_loads_every_seed_and_refuses_a_directory_that_is_no_run_or_of_another_task(tmp_path, capsys):
+    loop = load_script("loop")
+    run_dir = os.path.join(ROOT, "experiments", "policies", "maze_reflected-cpu-start-anchor-4-seeds0-1")
+    cfg, acts = loop.run_policies(argparse.ArgumentParser(), run_dir, "point_mass_maze_reflected")
+    assert cfg["seeds"] == len(acts) == 2 and not np.allclose(acts[0](np.zeros(6)), acts[1](np.zeros(6)))
+    for given, task, why in ((str(tmp_path), None, "config.json not found"),
+                             (run_dir, "walker_walk", "trained point_mass_maze_reflected, not walker_walk")):
+        with pytest.raises(SystemExit):
+            loop.run_policies(argparse.ArgumentParser(), given, task)
+        assert why in capsys.readouterr().err
+
+
 def test_maze_goal_discovery_reads_a_training_goal_from_a_shorter_episode():
     discovery = load_script("maze_goal_discovery").discovery
     rows = [{"iteration": 1, "episode_length": 300.0, "eval/terminated": 0.0, "eval/terminated_per_seed": [0, 0, 0]},
