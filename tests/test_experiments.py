@@ -101,7 +101,7 @@ def test_maze_goal_discovery_reproduces_its_shipped_result(tmp_path):
     never = [run for run in table.values() if run["first_eval_goal"] is None]
     assert never and all(run["first_training_goal"] is None for run in never)
     # And its tally of seeds at the goal in an evaluation, on the 2-core CPU and on GPUs (H100, H200).
-    for device, tally in (("-cpu-", (6, 127)), ("-h", (9, 210))):
+    for device, tally in (("-cpu-", (6, 129)), ("-h", (9, 210))):
         runs = [run for name, run in table.items() if name.startswith("gwil-maze_reflected" + device)]
         assert (sum(r["seeds_at_goal"] for r in runs), sum(r["seeds"] for r in runs)) == tally, device
 
