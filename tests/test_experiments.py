@@ -154,7 +154,9 @@ def test_maze_objective_rank_ranks_seeds_by_gw2_against_progress_and_reproduces_
     rank.main(["--out", str(out)])
     with open(os.path.join(ROOT, "experiments", "results", "maze_objective_rank.json")) as f:
         assert json.loads(out.read_text()) == json.load(f)  # a maze log or paths result shipped since would show
-    # --alignment pools the seeds a gw_alignment.py table scores across runs, beside the own expert's score.
+    # --alignment pools the seeds a gw_alignment.py table scores across runs, beside the own expert's score,
+    # found by the row name gw_alignment.py gives it.
+    assert rank.AGENT_EXPERT == load_script("gw_alignment").AGENT_EXPERT
     alignment = tmp_path / "alignment.json"
     scores = {f"four seed {s}": {"ramp/state": v} for s, v in enumerate([0.3, 0.1, 0.2, 0.4])}
     alignment.write_text(json.dumps({"table": {**scores, "unplaced seed 0": {"ramp/state": 0.0},
